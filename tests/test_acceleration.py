@@ -1,0 +1,116 @@
+"""bf16 autocast, torch.compile with its eager fallback, and the absence of host syncs in train()."""
+
+import warnings
+
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.common import acceleration
+from sb3_fasttd3.common.acceleration import CompiledFunction, cpu_has_bf16_matmul, resolve_amp
+
+SMALL = dict(batch_size=128, num_atoms=21, v_min=-200.0, v_max=50.0, learning_starts=0, policy_kwargs=dict(net_arch=[64, 64]))
+
+
+def trained_model(**kwargs) -> FastTD3:
+    model = FastTD3("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=2, seed=0), seed=0, **{**SMALL, **kwargs})
+    model.learn(200)
+    return model
+
+
+def test_amp_resolution():
+    cpu = th.device("cpu")
+    assert resolve_amp("auto", cpu) == cpu_has_bf16_matmul()
+    assert resolve_amp(True, cpu) and not resolve_amp(False, cpu)
+    with pytest.raises(ValueError, match="amp must be True, False or 'auto'"):
+        FastTD3("MlpPolicy", "NoSuchEnv-v0", amp="fp16")
+    with pytest.raises(ValueError, match="compile must be a bool or one of"):
+        FastTD3("MlpPolicy", "NoSuchEnv-v0", compile="fastest")
+
+
+def test_bf16_and_fp32_losses_agree():
+    model = trained_model(amp=False)
+    data = model.replay_buffer.sample(model.batch_size)
+    results = {}
+    for use_amp in (False, True):
+        model._use_amp = use_amp
+        model.critic.zero_grad(set_to_none=True)
+        th.manual_seed(1)  # same target smoothing noise
+        critic_loss, q_mean = model._critic_loss(data)
+        critic_loss.backward()
+        actor_loss = model._actor_loss(data)
+        gradient = th.cat([p.grad.flatten() for p in model.critic.parameters()])
+        results[use_amp] = (critic_loss.item(), q_mean.item(), actor_loss.item(), gradient)
+        assert critic_loss.dtype == th.float32 and actor_loss.dtype == th.float32
+    (loss32, q32, actor32, grad32), (loss16, q16, actor16, grad16) = results[False], results[True]
+    assert loss16 == pytest.approx(loss32, rel=2e-2)
+    assert q16 == pytest.approx(q32, rel=2e-2, abs=0.5)
+    assert actor16 == pytest.approx(actor32, rel=2e-2, abs=0.5)
+    assert th.nn.functional.cosine_similarity(grad16, grad32, dim=0) > 0.98
+
+
+def test_train_makes_no_host_sync(monkeypatch):
+    model = trained_model(amp=True)
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("host synchronisation in train()")
+
+    for name in ("item", "tolist", "cpu", "numpy", "__bool__", "__int__", "__float__"):
+        monkeypatch.setattr(th.Tensor, name, forbidden)
+    model.train(gradient_steps=4, batch_size=model.batch_size)
+    monkeypatch.undo()
+    assert model._n_updates > 4
+
+
+def test_compile_failure_falls_back_to_eager_with_one_warning(monkeypatch):
+    def broken_compile(function, **kwargs):
+        def fail(*args):
+            raise RuntimeError("backend exploded")
+
+        return fail
+
+    monkeypatch.setattr(acceleration.th, "compile", broken_compile)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = trained_model(compile=True)
+        model.learn(100)
+    messages = [str(w.message) for w in caught if "torch.compile failed" in str(w.message)]
+    assert len(messages) == 1 and "backend exploded" in messages[0]
+    assert not model._critic_loss_fn.is_compiled and not model._exploration_fn.is_compiled
+    assert model._n_updates == 2 * 150
+
+
+def test_a_slow_compilation_is_reported(monkeypatch):
+    slow_function_called = []
+
+    def slow_compile(function, **kwargs):
+        def slow(*args):
+            import time
+
+            time.sleep(0.3)
+            slow_function_called.append(True)
+            return function(*args)
+
+        return slow
+
+    monkeypatch.setattr(acceleration.th, "compile", slow_compile)
+    compiled = CompiledFunction(lambda x: x + 1, "default", "a test function", slow_compile_warning_s=0.05)
+    with pytest.warns(UserWarning, match="torch.compile of a test function is still running after"):
+        assert compiled(1) == 2
+    assert slow_function_called and compiled.first_call_seconds >= 0.3
+
+
+@pytest.mark.slow
+def test_compiled_training_matches_eager_losses():
+    """Real inductor compilation on this CPU (C++ compiler needed): same losses as eager on the same batch."""
+    model = trained_model(compile=True, amp=False)
+    assert model._critic_loss_fn.is_compiled and model._critic_loss_fn.first_call_seconds is not None
+    data = model.replay_buffer.sample(model.batch_size)
+    th.manual_seed(3)
+    compiled_loss, _ = model._critic_loss_fn(data)
+    th.manual_seed(3)
+    eager_loss, _ = model._critic_loss(data)
+    # The target noise RNG differs between inductor and eager; target_policy_noise is tiny (0.001)
+    assert compiled_loss.item() == pytest.approx(eager_loss.item(), rel=1e-3)
+    assert model._actor_loss_fn(data).item() == pytest.approx(model._actor_loss(data).item(), rel=1e-4, abs=1e-4)

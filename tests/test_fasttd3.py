@@ -1,0 +1,384 @@
+"""FastTD3 behaves like an SB3 off-policy algorithm (in the style of SB3's own test suite)."""
+
+import json
+import pathlib
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium.wrappers import TimeLimit
+from stable_baselines3 import TD3
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import sb3_fasttd3
+from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.common import buffers
+from sb3_fasttd3.common.buffers import DeviceReplayBuffer
+from tests.envs import CounterEnv, ImageEnv
+
+SMALL = dict(
+    batch_size=64,
+    num_atoms=11,
+    v_min=-100.0,
+    v_max=100.0,
+    policy_kwargs=dict(net_arch=[32, 32]),
+)
+
+
+def pendulum(n_envs: int = 2, seed: int = 0):
+    return make_vec_env("Pendulum-v1", n_envs=n_envs, seed=seed)
+
+
+def small_model(env=None, seed: int = 0, **kwargs) -> FastTD3:
+    return FastTD3("MlpPolicy", pendulum() if env is None else env, seed=seed, **{**SMALL, **kwargs})
+
+
+def counter_env(n_envs: int = 2, max_steps: int = 5, **env_kwargs) -> DummyVecEnv:
+    """Counter envs; ``env_kwargs`` apply to env index 1 only."""
+
+    def make(index):
+        return lambda: Monitor(TimeLimit(CounterEnv(**(env_kwargs if index == 1 else {})), max_steps))
+
+    return DummyVecEnv([make(i) for i in range(n_envs)])
+
+
+def assert_same_state(a, b) -> None:
+    """Exact equality of nested state dicts / tensors."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for key in a:
+            assert_same_state(a[key], b[key])
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            assert_same_state(x, y)
+    elif isinstance(a, th.Tensor):
+        assert th.equal(a.cpu(), b.cpu())
+    else:
+        assert a == b
+
+
+class RecordingWriter(KVWriter):
+    def __init__(self):
+        self.dumps: list[dict] = []
+
+    def write(self, key_values, key_excluded, step=0):
+        self.dumps.append(dict(key_values))
+
+
+# ---------------------------------------------------------------------------------------- basics
+
+
+def test_package_exports():
+    version_file = pathlib.Path(sb3_fasttd3.__file__).with_name("version.txt")
+    assert sb3_fasttd3.__version__ == version_file.read_text().strip()
+    assert FastTD3.policy_aliases["MlpPolicy"].__name__ == "FastTD3Policy"
+
+
+def test_paper_defaults():
+    model = FastTD3("MlpPolicy", pendulum(n_envs=4))
+    assert (model.batch_size, model.tau, model.gamma, model.gradient_steps, model.policy_delay) == (32768, 0.1, 0.99, 2, 2)
+    assert (model.num_atoms, model.v_min, model.v_max, model.std_min, model.std_max) == (101, -250.0, 250.0, 0.001, 0.4)
+    # None is stored as given (SB3's load(**kwargs) relies on it) and resolved per env
+    assert model.buffer_size is None and model.resolved_buffer_size == 10240 * 4
+    assert model.learning_starts is None and model.resolved_learning_starts == 10 * 4
+    assert [layer.out_features for layer in model.actor.mu if isinstance(layer, th.nn.Linear)] == [512, 256, 128, 1]
+    assert [layer.out_features for layer in model.critic.net if hasattr(layer, "out_features")] == [1024, 512, 256, 101]
+    assert isinstance(model.actor.optimizer, th.optim.AdamW)
+    assert model.actor.optimizer.param_groups[0]["weight_decay"] == 0.1
+    assert model.critic.optimizer.param_groups[0]["lr"] == 3e-4
+    # The actor starts near the zero action: output layer N(0, 0.01), zero bias
+    output = model.actor.mu[-2]
+    assert th.all(output.bias == 0) and output.weight.std().item() < 0.02
+
+
+def test_buffer_is_allocated_by_learn(tmp_path):
+    model = small_model()
+    assert model.replay_buffer is None
+    model.learn(40)
+    assert isinstance(model.replay_buffer, DeviceReplayBuffer)
+    assert model.replay_buffer.buffer_size == 10240 and model.replay_buffer.observations["observation"].device == model.device
+    model.save(tmp_path / "model.zip")
+    assert FastTD3.load(tmp_path / "model.zip").replay_buffer is None
+
+
+@pytest.mark.parametrize("n_envs, gradient_steps, learning_starts", [(1, 2, 30), (3, 1, 0), (4, 3, 12)])
+def test_n_updates_is_gradient_steps_per_vector_step(n_envs, gradient_steps, learning_starts):
+    model = small_model(pendulum(n_envs), gradient_steps=gradient_steps, learning_starts=learning_starts)
+    vector_steps = 25
+    model.learn(vector_steps * n_envs)
+    trained_steps = sum(1 for k in range(1, vector_steps + 1) if k * n_envs > learning_starts)
+    assert model._n_updates == gradient_steps * trained_steps
+
+
+def test_predict_single_and_batched():
+    model = small_model()
+    single, _ = model.predict(np.zeros(3, dtype=np.float32), deterministic=True)
+    assert single.shape == (1,)
+    batch, _ = model.predict(np.random.randn(5, 3).astype(np.float32))
+    assert batch.shape == (5, 1) and np.all(np.abs(batch) <= 2.0)
+    mean_reward, _ = evaluate_policy(model, pendulum(1), n_eval_episodes=1)
+    assert np.isfinite(mean_reward)
+
+
+def test_same_seed_same_result():
+    params = []
+    for _ in range(2):
+        model = small_model(pendulum(seed=3), seed=3, learning_starts=20)
+        model.learn(120)
+        params.append(model.get_parameters())
+    assert_same_state(params[0], params[1])
+
+
+def test_truncated_transitions_keep_the_true_final_observation():
+    model = FastTD3("MlpPolicy", counter_env(n_envs=2, max_steps=5), learning_starts=0, seed=0, **SMALL)
+    model.learn(2 * 12)
+    buffer = model.replay_buffer
+    obs = buffer.observations["observation"]
+    ends = 0
+    for env in range(2):
+        for slot in range(13):
+            if buffer.dones[env, slot]:
+                ends += 1
+                # A time-limit end: bootstrapped, from the final observation t=5 of the same episode
+                assert not buffer.terminations[env, slot]
+                assert buffer.final_slots[env, slot + 1]
+                assert obs[env, slot + 1].tolist() == [5.0, obs[env, slot, 1].item()]
+                assert obs[env, slot + 2, 0].item() == 0.0  # then the reset observation
+    assert ends == 2 * 2  # episodes of 5 steps in 12 steps per env
+
+
+def test_noise_scales_are_redrawn_only_for_finished_envs():
+    model = small_model(pendulum(n_envs=6))
+    before = model.exploration_std.clone()
+    assert th.all((before >= model.std_min) & (before <= model.std_max))
+    dones = th.tensor([True, False, False, True, False, True])
+    model._update_per_env_state(th.zeros(6), dones)
+    after = model.exploration_std
+    assert th.equal(after[~dones], before[~dones])
+    assert th.all(after[dones] != before[dones])
+    assert th.all((after >= model.std_min) & (after <= model.std_max))
+
+
+def test_twin_critics_are_independent():
+    model = small_model()
+    obs, actions = th.randn(8, 3), th.rand(8, 1)
+    logits = model.critic(obs, actions)
+    logits[0].sum().backward()
+    first, second = model.critic.net[0].weight.grad
+    assert first.abs().sum() > 0 and th.all(second == 0)
+
+
+# ---------------------------------------------------------------------------------------- saving
+
+
+def test_save_load_round_trip_is_exact(tmp_path):
+    model = small_model(learning_starts=20, normalize_reward=True)
+    model.learn(300)
+    model.save(tmp_path / "model.zip")
+    loaded = FastTD3.load(tmp_path / "model.zip", env=pendulum())
+
+    assert_same_state(model.get_parameters(), loaded.get_parameters())
+    assert_same_state(model.policy.state_dict(), loaded.policy.state_dict())
+    assert th.equal(model.exploration_std, loaded.exploration_std)
+    assert th.equal(model.discounted_returns, loaded.discounted_returns)
+    assert th.equal(model.policy.obs_normalizer.count, loaded.policy.obs_normalizer.count)
+    for name in ("num_timesteps", "_n_updates", "_episode_num", "buffer_size", "learning_starts", "batch_size", "v_min"):
+        assert getattr(model, name) == getattr(loaded, name), name
+    obs = np.random.randn(10, 3).astype(np.float32)
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    # Device tensors and compiled callables are not pickled into the zip's data
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        data = json.loads(archive.read("data"))
+    assert not {"_last_obs_tensor", "_train_stats", "exploration_std", "actor", "critic"} & data.keys()
+
+
+def test_load_then_continue_training(tmp_path):
+    model = small_model(learning_starts=20)
+    model.learn(100)
+    model.save(tmp_path / "model.zip")
+    loaded = FastTD3.load(tmp_path / "model.zip", env=pendulum(), device="cpu")
+    n_updates = loaded._n_updates
+    loaded.learn(60, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 160
+    assert loaded._n_updates == n_updates + 2 * 30
+    # A different number of envs gets fresh per-env state
+    wider = FastTD3.load(tmp_path / "model.zip", env=pendulum(n_envs=4))
+    wider.learn(40, reset_num_timesteps=False)
+    assert wider.exploration_std.shape == (4, 1)
+
+
+def test_replay_buffer_save_load(tmp_path):
+    model = small_model(learning_starts=20, n_steps=2)
+    model.learn(100)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    other = small_model()
+    other.load_replay_buffer(tmp_path / "buffer.pkl")
+    for name in DeviceReplayBuffer._tensor_attributes:
+        assert th.equal(getattr(model.replay_buffer, name), getattr(other.replay_buffer, name)), name
+    assert th.equal(model.replay_buffer.observations["observation"], other.replay_buffer.observations["observation"])
+    other.learn(40, reset_num_timesteps=False)
+    assert other.replay_buffer.size() > model.replay_buffer.size()
+    with pytest.raises(ValueError, match="saved for 2 envs"):
+        small_model(pendulum(n_envs=3)).load_replay_buffer(tmp_path / "buffer.pkl")
+
+
+def test_checkpoints_of_other_versions_and_algorithms_are_refused(tmp_path):
+    model = small_model()
+    model.save(tmp_path / "model.zip")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        files = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(files["data"])
+    data["_fasttd3_checkpoint_format"] = 99
+    data["_fasttd3_version"] = "9.9.9"
+    with zipfile.ZipFile(tmp_path / "future.zip", "w") as archive:
+        for name, content in files.items():
+            archive.writestr(name, json.dumps(data) if name == "data" else content)
+    with pytest.raises(ValueError, match=r"saved by sb3-fasttd3 9\.9\.9 \(checkpoint format 99\)"):
+        FastTD3.load(tmp_path / "future.zip")
+
+    TD3("MlpPolicy", "Pendulum-v1", buffer_size=100).save(tmp_path / "td3.zip")
+    with pytest.raises(ValueError, match="not a FastTD3 checkpoint"):
+        FastTD3.load(tmp_path / "td3.zip")
+
+
+def test_set_env():
+    model = small_model(learning_starts=10)
+    model.learn(20)
+    model.set_env(pendulum(seed=5))
+    model.learn(20, reset_num_timesteps=False)
+    assert model.num_timesteps == 40
+    with pytest.raises(AssertionError):
+        model.set_env(pendulum(n_envs=3))
+
+
+# ---------------------------------------------------------------------------------------- callbacks and logging
+
+
+def test_eval_and_checkpoint_callbacks(tmp_path):
+    model = small_model(learning_starts=20)
+    eval_callback = EvalCallback(pendulum(1), eval_freq=25, n_eval_episodes=1, log_path=str(tmp_path / "eval"))
+    checkpoint = CheckpointCallback(save_freq=25, save_path=str(tmp_path / "ckpt"), name_prefix="fasttd3")
+    model.learn(100, callback=[eval_callback, checkpoint])
+    assert (tmp_path / "eval" / "evaluations.npz").exists()
+    saved = sorted((tmp_path / "ckpt").glob("fasttd3_*_steps.zip"))
+    assert len(saved) == 2  # calls 25 and 50 of the callback: 50 and 100 transitions
+    FastTD3.load(saved[-1]).predict(np.zeros(3, dtype=np.float32))
+
+
+def test_callback_returning_false_stops_training():
+    class StopAfter(BaseCallback):
+        def _on_step(self) -> bool:
+            return self.n_calls < 7
+
+    model = small_model(learning_starts=0)
+    model.learn(1000, callback=StopAfter())
+    assert model.num_timesteps == 7 * 2
+
+
+def test_logger_keys_and_progress_bar():
+    writer = RecordingWriter()
+    model = small_model(env=counter_env(n_envs=2, max_steps=5), learning_starts=0)
+    model.set_logger(Logger(folder=None, output_formats=[writer]))
+    model.learn(60, log_interval=2, progress_bar=True)
+    keys = set().union(*writer.dumps)
+    expected = {"train/critic_loss", "train/actor_loss", "train/q_mean", "train/n_updates", "rollout/ep_rew_mean", "time/fps"}
+    assert expected <= keys
+    assert all(np.isfinite(dump["train/critic_loss"]) for dump in writer.dumps if "train/critic_loss" in dump)
+
+
+def test_cosine_learning_rate_schedule():
+    model = small_model(learning_starts=0, policy_kwargs=dict(net_arch=[16], learning_rate_end=3e-5))
+    model.learn(200)
+    assert model.critic.optimizer.param_groups[0]["lr"] == pytest.approx(3e-5, rel=0.01)
+    with pytest.raises(ValueError, match="needs a float learning_rate"):
+        small_model(learning_rate=lambda _: 1e-3, policy_kwargs=dict(learning_rate_end=1e-5))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(use_cdq=False),
+        dict(n_steps=3),
+        dict(normalize_reward=True),
+        dict(normalize_obs=False),
+        dict(train_freq=3, gradient_steps=-1),
+    ],
+)
+def test_variants_train(kwargs):
+    writer = RecordingWriter()
+    model = small_model(learning_starts=20, **kwargs)
+    model.set_logger(Logger(folder=None, output_formats=[writer]))
+    model.learn(420, log_interval=1)
+    losses = [dump["train/critic_loss"] for dump in writer.dumps if "train/critic_loss" in dump]
+    assert losses and np.all(np.isfinite(losses))
+
+
+# ---------------------------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(v_min=10.0, v_max=10.0), "v_min must be smaller than v_max"),
+        (dict(num_atoms=1), "num_atoms must be at least 2"),
+        (dict(std_min=0.5, std_max=0.1), "std_min <= std_max"),
+        (dict(n_steps=0), "n_steps must be at least 1"),
+    ],
+)
+def test_bad_hyperparameters_are_refused_before_the_env_is_made(kwargs, message):
+    # The env id does not exist: the hyperparameter check must come first
+    with pytest.raises(ValueError, match=message):
+        FastTD3("MlpPolicy", "NoSuchEnv-v0", **kwargs)
+
+
+def test_bad_spaces_and_sizes_are_refused(monkeypatch):
+    with pytest.raises(ValueError, match=r"continuous \(Box\) action space"):
+        FastTD3("MlpPolicy", "CartPole-v1")
+    with pytest.raises(ValueError, match="Image observations are not supported yet"):
+        FastTD3("MlpPolicy", ImageEnv())
+    with pytest.raises(ValueError, match="batch_size=2 is smaller than n_envs=4"):
+        FastTD3("MlpPolicy", pendulum(n_envs=4), batch_size=2)
+    with pytest.raises(ValueError, match="n_steps=3 needs at least 5 per env"):
+        FastTD3("MlpPolicy", pendulum(n_envs=2), buffer_size=8, n_steps=3)
+    monkeypatch.setattr(buffers, "available_memory", lambda device: 1_000_000)
+    with pytest.raises(MemoryError, match="largest buffer_size that fits is"):
+        FastTD3("MlpPolicy", pendulum(n_envs=2), buffer_size=10**9)
+
+
+@pytest.mark.parametrize("nan_in, what", [("obs", "observation"), ("reward", "reward")])
+def test_non_finite_env_outputs_are_refused_before_storing(nan_in, what):
+    model = FastTD3("MlpPolicy", counter_env(n_envs=3, max_steps=50, nan_at=6, nan_in=nan_in), learning_starts=2, **SMALL)
+    before = [p.clone() for p in model.policy.parameters()]
+    with pytest.raises(ValueError, match=f"non-finite {what} from step\\(\\) for env index 1"):
+        model.learn(100)
+    assert model.num_timesteps == 5 * 3
+    assert th.isfinite(model.replay_buffer.observations["observation"]).all()
+    assert th.isfinite(model.replay_buffer.rewards).all()
+    assert all(th.isfinite(p).all() for p in model.policy.parameters())
+    assert any(not th.equal(a, b) for a, b in zip(before, model.policy.parameters()))  # it did train before
+
+
+def test_buffer_memory_is_checked_again_before_allocating(monkeypatch):
+    model = small_model()
+    monkeypatch.setattr(buffers, "available_memory", lambda device: 1_000)
+    with pytest.raises(MemoryError):
+        model.learn(10)
+    assert model.replay_buffer is None
+
+
+def test_gym_env_id_and_single_env():
+    model = FastTD3("MlpPolicy", "Pendulum-v1", **SMALL, learning_starts=10)
+    model.learn(30)
+    assert model.n_envs == 1 and model._n_updates == 2 * 20
+    env = gym.make("Pendulum-v1")
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(action)
