@@ -90,7 +90,9 @@ def test_paper_defaults():
     assert model.buffer_size is None and model.resolved_buffer_size == 10240 * 4
     assert model.learning_starts is None and model.resolved_learning_starts == 10 * 4
     assert [layer.out_features for layer in model.actor.mu if isinstance(layer, th.nn.Linear)] == [512, 256, 128, 1]
-    assert [layer.out_features for layer in model.critic.net if hasattr(layer, "out_features")] == [1024, 512, 256, 101]
+    for q_network in model.critic.q_networks:
+        assert [layer.out_features for layer in q_network if isinstance(layer, th.nn.Linear)] == [1024, 512, 256, 101]
+    assert len(model.critic.q_networks) == 2
     assert isinstance(model.actor.optimizer, th.optim.AdamW)
     assert model.actor.optimizer.param_groups[0]["weight_decay"] == 0.1
     assert model.critic.optimizer.param_groups[0]["lr"] == 3e-4
@@ -172,8 +174,8 @@ def test_twin_critics_are_independent():
     obs, actions = th.randn(8, 3), th.rand(8, 1)
     logits = model.critic(obs, actions)
     logits[0].sum().backward()
-    first, second = model.critic.net[0].weight.grad
-    assert first.abs().sum() > 0 and th.all(second == 0)
+    first, second = (q_network[0].weight.grad for q_network in model.critic.q_networks)
+    assert first.abs().sum() > 0 and (second is None or th.all(second == 0))
 
 
 # ---------------------------------------------------------------------------------------- saving

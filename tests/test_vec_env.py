@@ -37,7 +37,7 @@ def test_numpy_api_truncates_with_the_final_observation():
     obs = env.reset()
     assert obs.shape == (3, 3) and obs.dtype == np.float32
     returns = np.zeros(3)
-    for step in range(4):
+    for _ in range(4):
         obs, rewards, dones, infos = env.step(np.zeros((3, 1), dtype=np.float32))
         returns += rewards
         final = th.stack([env._theta.cos(), env._theta.sin(), env._theta_dot], 1).numpy()

@@ -26,7 +26,7 @@ from sb3_fasttd3.common.distributional import categorical_projection, expectatio
 from sb3_fasttd3.common.normalization import RewardScaler
 from sb3_fasttd3.common.utils import CosineSchedule
 from sb3_fasttd3.common.vec_env import TensorObs, has_tensor_step
-from sb3_fasttd3.fasttd3.policies import Actor, DistributionalCritic, FastTD3Policy, MlpPolicy
+from sb3_fasttd3.fasttd3.policies import Actor, DistributionalCritic, FastTD3Policy, MlpPolicy, MultiInputPolicy
 
 SelfFastTD3 = TypeVar("SelfFastTD3", bound="FastTD3")
 
@@ -68,7 +68,8 @@ class FastTD3(OffPolicyAlgorithm):
     env (the paper's "N per env" is ``buffer_size = N * n_envs``). Each gradient step draws
     ``batch_size // n_envs`` samples from every env.
 
-    :param policy: The policy model to use (``"MlpPolicy"``)
+    :param policy: The policy model to use (``"MlpPolicy"``, or ``"MultiInputPolicy"`` for Dict observations,
+        where ``policy_kwargs`` can name the ``actor_keys`` and ``critic_only_keys``)
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param learning_rate: Learning rate of both optimisers, a float or an SB3 schedule.
         ``policy_kwargs["learning_rate_end"]`` turns a float into a cosine decay to that value
@@ -110,7 +111,7 @@ class FastTD3(OffPolicyAlgorithm):
     :param _init_setup_model: Whether or not to build the networks at the creation of the instance
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "MultiInputPolicy": MultiInputPolicy}
     policy: FastTD3Policy
     actor: Actor
     critic: DistributionalCritic
@@ -312,7 +313,6 @@ class FastTD3(OffPolicyAlgorithm):
         self.critic_target = self.policy.critic_target
         self._critic_params = list(self.critic.parameters())
         self._critic_target_params = list(self.critic_target.parameters())
-        self._actor_params = list(self.actor.parameters())
 
     def _draw_noise_std(self, n: int) -> th.Tensor:
         """:return: ``n`` noise scales ``~ U[std_min, std_max]``, shape ``(n, 1)``."""
@@ -584,21 +584,21 @@ class FastTD3(OffPolicyAlgorithm):
         support = self.critic.support
         weight_sum = data.weights.sum().clamp(min=1.0)
         with autocast(self.device, self._use_amp):
-            obs = self.policy.normalize(data.observations)
+            _, critic_obs = self.policy.network_inputs(data.observations)
             with th.no_grad():
-                next_obs = self.policy.normalize(data.next_observations)
+                next_actor_obs, next_critic_obs = self.policy.network_inputs(data.next_observations)
                 returns = self.reward_scaler(data.rewards) if self.normalize_reward else data.rewards
                 # Target policy smoothing; the target action comes from the online actor (no target actor)
                 noise = (th.randn_like(data.actions) * self.target_policy_noise).clamp(
                     -self.target_noise_clip, self.target_noise_clip
                 )
-                next_actions = (self.actor(next_obs) + noise).clamp(-1.0, 1.0)
-                next_probs = self.critic_target(next_obs, next_actions).softmax(dim=-1)  # [n_critics, batch, atoms]
+                next_actions = (self.actor(next_actor_obs) + noise).clamp(-1.0, 1.0)
+                next_probs = self.critic_target(next_critic_obs, next_actions).softmax(dim=-1)  # [n_critics, batch, atoms]
                 target = categorical_projection(next_probs, returns, data.discounts, support)
                 if self.use_cdq:
                     # Per sample, the projected distribution of the twin with the smaller expectation, for both twins
                     target = pessimistic_distribution(target, support)
-            log_probs = self.critic(obs, data.actions).log_softmax(dim=-1)  # [n_critics, batch, atoms], fp32
+            log_probs = self.critic(critic_obs, data.actions).log_softmax(dim=-1)  # [n_critics, batch, atoms], fp32
         cross_entropy = -(target * log_probs).sum(dim=-1).sum(dim=0)  # [batch], summed over twins
         critic_loss = (cross_entropy * data.weights).sum() / weight_sum
         with th.no_grad():
@@ -608,8 +608,8 @@ class FastTD3(OffPolicyAlgorithm):
     def _actor_loss(self, data: DeviceReplaySamples) -> th.Tensor:
         """:return: Minus the twins' expected value of the actor's actions (their min with CDQ, else their mean)."""
         with autocast(self.device, self._use_amp):
-            obs = self.policy.normalize(data.observations)
-            q_values = self.critic.q_values(obs, self.actor(obs))  # [n_critics, batch], fp32
+            actor_obs, critic_obs = self.policy.network_inputs(data.observations)
+            q_values = self.critic.q_values(critic_obs, self.actor(actor_obs))  # [n_critics, batch], fp32
         q_values = q_values.min(dim=0).values if self.use_cdq else q_values.mean(dim=0)
         return -(q_values * data.weights).sum() / data.weights.sum().clamp(min=1.0)
 
@@ -620,10 +620,15 @@ class FastTD3(OffPolicyAlgorithm):
         return critic_loss.detach(), q_mean
 
     def _actor_backward(self, data: DeviceReplaySamples) -> th.Tensor:
-        actor_loss = self._actor_loss_fn(data)
-        self.actor.optimizer.zero_grad(set_to_none=True)
-        # Gradients for the actor only: the critic's weights are not touched by this loss
-        actor_loss.backward(inputs=self._actor_params)
+        # The actor loss differentiates through the critic but never computes the critic's weight
+        # gradients (a compiled backward would compute them for every input that requires grad)
+        self.critic.requires_grad_(False)
+        try:
+            actor_loss = self._actor_loss_fn(data)
+            self.actor.optimizer.zero_grad(set_to_none=True)
+            actor_loss.backward()
+        finally:
+            self.critic.requires_grad_(True)
         return actor_loss.detach()
 
     def _run_compiled(self, phase: Callable, *args: Any) -> Any:
@@ -667,7 +672,6 @@ class FastTD3(OffPolicyAlgorithm):
             "critic_target",
             "_critic_params",
             "_critic_target_params",
-            "_actor_params",
             "_train_stats",
             "_last_obs_tensor",
             "_use_amp",

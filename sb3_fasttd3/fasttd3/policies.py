@@ -1,7 +1,5 @@
 """Actor, twin C51 critic and the FastTD3 policy that holds them with the observation normaliser."""
 
-import math
-from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -17,6 +15,9 @@ from sb3_fasttd3.common.distributional import expectation, make_support
 from sb3_fasttd3.common.normalization import RunningNormalizer
 
 DEFAULT_NET_ARCH = {"pi": [512, 256, 128], "qf": [1024, 512, 256]}
+#: (actor keys, critic-only keys) of the asymmetric Dict observations of common simulators:
+#: MuJoCo Playground and EnvPool's Playground ports, then IsaacLab
+ASYMMETRIC_KEY_CONVENTIONS = ((("state",), ("privileged_state",)), (("policy",), ("critic",)))
 
 
 class Actor(nn.Module):
@@ -50,37 +51,10 @@ class Actor(nn.Module):
         return self.mu(obs)
 
 
-class EnsembleLinear(nn.Module):
-    """
-    ``n_members`` independent linear layers evaluated with one batched matmul.
-
-    Each member is initialised like ``nn.Linear`` (uniform in ``+-1/sqrt(in_features)``).
-
-    :param n_members: Number of independent layers
-    :param in_features: Input size
-    :param out_features: Output size
-    """
-
-    def __init__(self, n_members: int, in_features: int, out_features: int):
-        super().__init__()
-        self.in_features, self.out_features = in_features, out_features
-        bound = 1.0 / math.sqrt(in_features)
-        self.weight = nn.Parameter(th.empty(n_members, in_features, out_features).uniform_(-bound, bound))
-        self.bias = nn.Parameter(th.empty(n_members, 1, out_features).uniform_(-bound, bound))
-
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        # x: [n_members, batch, in_features] -> [n_members, batch, out_features]
-        return th.baddbmm(self.bias, x, self.weight)
-
-    def extra_repr(self) -> str:
-        return f"n_members={self.weight.shape[0]}, in_features={self.in_features}, out_features={self.out_features}"
-
-
 class DistributionalCritic(nn.Module):
     """
     ``n_critics`` independent C51 critics ("twins"): each maps ``(obs, action)`` to logits over
-    the fixed support ``linspace(v_min, v_max, num_atoms)``. The twins are stored stacked and run
-    as one batched matmul per layer; their parameters never mix.
+    the fixed support ``linspace(v_min, v_max, num_atoms)``.
 
     :param input_dim: Size of the critic observation plus the action
     :param net_arch: Hidden layer sizes
@@ -105,31 +79,73 @@ class DistributionalCritic(nn.Module):
     ):
         super().__init__()
         self.n_critics = n_critics
-        sizes = [input_dim, *net_arch]
-        layers: list[nn.Module] = []
-        for in_size, out_size in pairwise(sizes):
-            layers += [EnsembleLinear(n_critics, in_size, out_size), activation_fn()]
-        layers.append(EnsembleLinear(n_critics, sizes[-1], num_atoms))
-        self.net = nn.Sequential(*layers)
+        self.q_networks = nn.ModuleList(
+            nn.Sequential(*create_mlp(input_dim, num_atoms, net_arch, activation_fn)) for _ in range(n_critics)
+        )
         self.register_buffer("support", make_support(v_min, v_max, num_atoms))
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """:return: Logits in float32 (also under bf16 autocast), ``[n_critics, batch, num_atoms]``"""
         x = th.cat([obs, actions.to(obs.dtype)], dim=-1)
         # Softmax, projection and cross-entropy downstream stay in float32
-        return self.net(x.expand(self.n_critics, *x.shape)).float()
+        return th.stack([q_network(x) for q_network in self.q_networks]).float()
 
     def q_values(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """:return: Expected values of every twin, ``[n_critics, batch]``"""
         return expectation(self(obs, actions).softmax(dim=-1), self.support)
 
 
+def resolve_observation_keys(
+    observation_space: spaces.Space, actor_keys: list[str] | None, critic_only_keys: list[str] | None
+) -> tuple[list[str] | None, list[str]]:
+    """
+    Decide which observation keys feed the actor (and the critic) and which feed only the critic.
+
+    Box spaces have no keys (``None, []``). For Dict spaces, given keys are checked; missing ones
+    default to the other keys of the space, and when neither is given the asymmetric conventions
+    apply (``state`` for the actor and ``privileged_state`` for the critic only, or ``policy`` and
+    ``critic``, other keys going to the critic only), else every key feeds both networks.
+
+    :raises ValueError: Naming unknown keys, keys on both sides or an empty actor input
+    """
+    if not isinstance(observation_space, spaces.Dict):
+        if actor_keys is not None or critic_only_keys is not None:
+            raise ValueError("actor_keys and critic_only_keys need a Dict observation space")
+        return None, []
+    keys = list(observation_space.spaces)
+    if actor_keys is None and critic_only_keys is None:
+        for actor, _ in ASYMMETRIC_KEY_CONVENTIONS:
+            if set(actor) <= set(keys) and len(keys) > len(actor):
+                actor_keys = list(actor)
+                break
+        else:
+            actor_keys = keys
+    if actor_keys is None:
+        actor_keys = [key for key in keys if key not in critic_only_keys]  # type: ignore[operator]
+    if critic_only_keys is None:
+        critic_only_keys = [key for key in keys if key not in actor_keys]
+    actor_keys, critic_only_keys = list(actor_keys), list(critic_only_keys)
+    unknown = [key for key in actor_keys + critic_only_keys if key not in keys]
+    if unknown:
+        raise ValueError(f"Observation keys {unknown} are not in the observation space (keys: {keys})")
+    both = sorted(set(actor_keys) & set(critic_only_keys))
+    if both:
+        raise ValueError(f"Observation keys {both} are given both as actor keys and as critic-only keys")
+    if not actor_keys:
+        raise ValueError(f"The actor needs at least one observation key (keys: {keys}, critic-only: {critic_only_keys})")
+    return actor_keys, critic_only_keys
+
+
 class FastTD3Policy(BasePolicy):
     """
     Policy of FastTD3: the actor, the twin C51 critic with its Polyak target (there is no target
-    actor), and the running observation normaliser applied to every network input.
+    actor), and the running observation normalisers applied to every network input.
 
-    :param observation_space: Observation space (a flat Box)
+    With a Dict observation space the actor input is built from the actor keys only (during
+    training and in ``predict``) and the critic sees the actor keys plus the critic-only keys
+    (asymmetric actor-critic), each part with its own normaliser.
+
+    :param observation_space: Observation space: a flat Box, or a Dict of flat Boxes
     :param action_space: Action space (a Box)
     :param lr_schedule: Learning rate schedule (its value at progress 1 sets the optimisers' initial rate)
     :param net_arch: Hidden sizes: ``dict(pi=[...], qf=[...])``, or one list for both networks.
@@ -140,6 +156,9 @@ class FastTD3Policy(BasePolicy):
     :param v_max: Largest value of the support
     :param n_critics: Number of independent critics (2: the twins)
     :param normalize_obs: Standardise observations with running statistics
+    :param actor_keys: Dict observations: keys that feed the actor (and the critic).
+        Default: see :func:`resolve_observation_keys`
+    :param critic_only_keys: Dict observations: keys that feed only the critic (privileged state)
     :param actor_output_init_std: Standard deviation of the actor's initial output weights
     :param optimizer_class: Optimiser of both networks (AdamW by default)
     :param optimizer_kwargs: Optimiser arguments other than the learning rate.
@@ -158,6 +177,8 @@ class FastTD3Policy(BasePolicy):
         v_max: float = 250.0,
         n_critics: int = 2,
         normalize_obs: bool = True,
+        actor_keys: list[str] | None = None,
+        critic_only_keys: list[str] | None = None,
         actor_output_init_std: float = 0.01,
         optimizer_class: type[th.optim.Optimizer] = th.optim.AdamW,
         optimizer_kwargs: dict[str, Any] | None = None,
@@ -183,14 +204,18 @@ class FastTD3Policy(BasePolicy):
         self.normalize_obs = normalize_obs
         self.actor_output_init_std = actor_output_init_std
 
-        obs_dim = int(np.prod(observation_space.shape))  # type: ignore[arg-type]
+        self.actor_keys, self.critic_only_keys = resolve_observation_keys(observation_space, actor_keys, critic_only_keys)
+        actor_dim = self._input_size(self.actor_keys)
+        critic_only_dim = self._input_size(self.critic_only_keys) if self.critic_only_keys else 0
         action_dim = get_action_dim(action_space)
         actor_arch, critic_arch = get_actor_critic_arch(self.net_arch)
 
-        self.obs_normalizer = RunningNormalizer((obs_dim,)) if normalize_obs else None
-        self.actor = Actor(obs_dim, action_dim, actor_arch, activation_fn, actor_output_init_std)
+        # Separate statistics for the actor's inputs and the critic-only (privileged) inputs
+        self.obs_normalizer = RunningNormalizer((actor_dim,)) if normalize_obs else None
+        self.critic_obs_normalizer = RunningNormalizer((critic_only_dim,)) if normalize_obs and critic_only_dim else None
+        self.actor = Actor(actor_dim, action_dim, actor_arch, activation_fn, actor_output_init_std)
         critic_kwargs = dict(
-            input_dim=obs_dim + action_dim,
+            input_dim=actor_dim + critic_only_dim + action_dim,
             net_arch=critic_arch,
             activation_fn=activation_fn,
             num_atoms=num_atoms,
@@ -225,6 +250,8 @@ class FastTD3Policy(BasePolicy):
                 v_max=self.v_max,
                 n_critics=self.n_critics,
                 normalize_obs=self.normalize_obs,
+                actor_keys=self.actor_keys,
+                critic_only_keys=self.critic_only_keys or None,
                 actor_output_init_std=self.actor_output_init_std,
                 lr_schedule=self._dummy_schedule,
                 optimizer_class=self.optimizer_class,
@@ -235,23 +262,48 @@ class FastTD3Policy(BasePolicy):
 
     # ------------------------------------------------------------------ inputs
 
-    def normalize(self, obs: PyTorchObs) -> th.Tensor:
-        """:return: The network input for raw observations ``obs`` (flattened, normalised if enabled)."""
-        assert isinstance(obs, th.Tensor)
-        flat = obs.float().flatten(1)
-        return flat if self.obs_normalizer is None else self.obs_normalizer(flat)
+    def _input_size(self, keys: list[str] | None) -> int:
+        if keys is None:
+            return int(np.prod(self.observation_space.shape))  # type: ignore[arg-type]
+        return sum(int(np.prod(self.observation_space[key].shape)) for key in keys)  # type: ignore[index]
+
+    @staticmethod
+    def _features(obs: PyTorchObs, keys: list[str] | None) -> th.Tensor:
+        """The raw observation parts named by ``keys`` (the whole Box observation for ``None``), flat and float32."""
+        if keys is None:
+            assert isinstance(obs, th.Tensor)
+            return obs.float().flatten(1)
+        assert isinstance(obs, dict)
+        return th.cat([obs[key].float().flatten(1) for key in keys], dim=1)
+
+    def actor_input(self, obs: PyTorchObs) -> th.Tensor:
+        """:return: The actor's input for raw observations: the actor keys, normalised if enabled."""
+        features = self._features(obs, self.actor_keys)
+        return features if self.obs_normalizer is None else self.obs_normalizer(features)
+
+    def network_inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        """:return: The actor's and the critic's inputs (the critic's adds the critic-only keys)."""
+        actor_input = self.actor_input(obs)
+        if not self.critic_only_keys:
+            return actor_input, actor_input
+        privileged = self._features(obs, self.critic_only_keys)
+        if self.critic_obs_normalizer is not None:
+            privileged = self.critic_obs_normalizer(privileged)
+        return actor_input, th.cat([actor_input, privileged], dim=1)
 
     def update_normalizer(self, obs: PyTorchObs) -> None:
         """Merge a batch of raw rollout observations into the running statistics."""
         if self.obs_normalizer is not None:
-            assert isinstance(obs, th.Tensor)
-            self.obs_normalizer.update(obs.float().flatten(1))
+            self.obs_normalizer.update(self._features(obs, self.actor_keys))
+        if self.critic_obs_normalizer is not None:
+            self.critic_obs_normalizer.update(self._features(obs, self.critic_only_keys))
 
     # ------------------------------------------------------------------ acting
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        # TD3's policy is deterministic: exploration noise is added by the algorithm
-        return self.actor(self.normalize(observation))
+        # TD3's policy is deterministic: exploration noise is added by the algorithm.
+        # Only the actor keys are read: critic-only (privileged) observations never reach the actor
+        return self.actor(self.actor_input(observation))
 
     def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(observation, deterministic=deterministic)
@@ -276,3 +328,7 @@ class FastTD3Policy(BasePolicy):
 
 
 MlpPolicy = FastTD3Policy
+
+
+class MultiInputPolicy(FastTD3Policy):
+    """FastTD3 policy for Dict observations (asymmetric actor-critic); see :class:`FastTD3Policy`."""

@@ -1,0 +1,83 @@
+"""Shared helpers of the benchmarks: machine description and hyperparameters from zoo-format files."""
+
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+import yaml
+from stable_baselines3.common.noise import NormalActionNoise
+
+import sb3_fasttd3
+
+FASTTD3_HYPERPARAMS = Path(sb3_fasttd3.__file__).parent / "hyperparams" / "fasttd3.yml"
+
+
+def machine_info() -> dict[str, Any]:
+    """What the figures were measured on."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            cpu = next(line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "torch": th.__version__,
+        "torch_threads": th.get_num_threads(),
+        "cuda": th.cuda.get_device_name() if th.cuda.is_available() else None,
+        "python": platform.python_version(),
+        "sb3_fasttd3": sb3_fasttd3.__version__,
+    }
+
+
+def hyperparams_file(algo: str) -> Path:
+    """FastTD3's tuned file, or the one the installed rl_zoo3 ships for SB3's algorithms."""
+    if algo == "fasttd3":
+        return FASTTD3_HYPERPARAMS
+    import rl_zoo3
+
+    return Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
+
+
+def load_hyperparams(algo: str, env_id: str) -> tuple[str, dict[str, Any]]:
+    """
+    The zoo-format entry for ``env_id`` (for MuJoCo ``-v5`` tasks the zoo may only have the
+    ``-v4`` entry of the same task, which is then used).
+
+    :return: The entry's name and its (unprocessed) hyperparameters
+    """
+    with open(hyperparams_file(algo)) as file:
+        entries = yaml.safe_load(file)
+    for name in (env_id, env_id.replace("-v5", "-v4")):
+        if name in entries:
+            return name, dict(entries[name])
+    raise KeyError(f"No {algo} hyperparameters for {env_id} in {hyperparams_file(algo)}")
+
+
+def to_constructor_kwargs(hyperparams: dict[str, Any], action_dim: int) -> dict[str, Any]:
+    """Turn a zoo entry into algorithm arguments, as rl_zoo3 does for the keys MuJoCo entries use."""
+    from rl_zoo3.utils import linear_schedule
+    from torch import nn  # noqa: F401  (policy_kwargs strings may name activations)
+
+    kwargs = {key: value for key, value in hyperparams.items() if key not in ("n_envs", "n_timesteps", "policy")}
+    if isinstance(kwargs.get("policy_kwargs"), str):
+        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])
+    for key in ("learning_rate",):
+        if isinstance(kwargs.get(key), str) and kwargs[key].startswith("lin_"):
+            kwargs[key] = linear_schedule(kwargs[key][len("lin_") :])
+    if isinstance(kwargs.get("train_freq"), list):
+        kwargs["train_freq"] = tuple(kwargs["train_freq"])
+    noise_type = kwargs.pop("noise_type", None)
+    noise_std = kwargs.pop("noise_std", None)
+    if noise_type is not None:
+        if noise_type.strip() != "normal":
+            raise ValueError(f"Only normal action noise is supported here, got {noise_type}")
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(action_dim), noise_std * np.ones(action_dim))
+    unsupported = {"normalize", "env_wrapper", "frame_stack", "vec_env_wrapper", "callback"} & kwargs.keys()
+    if unsupported:
+        raise ValueError(f"Zoo keys not supported by this benchmark: {sorted(unsupported)}")
+    return kwargs

@@ -1,0 +1,148 @@
+"""Learning benchmark: one algorithm, one task, one seed, a fixed wall-clock (or timestep) budget.
+
+Trains with the algorithm's tuned zoo-format hyperparameters (FastTD3: the package's
+``hyperparams/fasttd3.yml``; SB3 TD3/SAC and sb3-contrib TQC: the installed rl_zoo3's own
+files, not retyped), evaluates deterministically on separate envs every ``--eval-every`` seconds
+of *training* wall-clock (evaluation time is excluded from the clock), and writes a CSV of
+``wall_clock_s, transitions, gradient_steps, eval_return_mean, eval_return_std`` with a JSON
+file of metadata (command, hyperparameters, machine, threads) next to it.
+
+Example::
+
+    python benchmarks/learning.py --algo fasttd3 --env HalfCheetah-v5 --seed 0 --budget-seconds 1800
+"""
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch as th
+import yaml
+from sb3_contrib import TQC
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import load_hyperparams, machine_info, to_constructor_kwargs
+
+from sb3_fasttd3 import FastTD3
+
+ALGOS = {"fasttd3": FastTD3, "td3": TD3, "sac": SAC, "tqc": TQC}
+COLUMNS = ["wall_clock_s", "transitions", "gradient_steps", "eval_return_mean", "eval_return_std"]
+
+
+class WallClockEvaluation(BaseCallback):
+    """Evaluate every ``every`` seconds of training time and stop after ``budget`` seconds."""
+
+    def __init__(self, eval_env: VecEnv, budget: float, every: float, n_episodes: int, csv_path: Path):
+        super().__init__()
+        self.eval_env, self.budget, self.every, self.n_episodes = eval_env, budget, every, n_episodes
+        self.csv_path = csv_path
+        self.rows: list[dict] = []
+        self.eval_seconds = 0.0
+
+    def training_seconds(self) -> float:
+        return time.perf_counter() - self.start - self.eval_seconds
+
+    def _evaluate(self) -> None:
+        started = time.perf_counter()
+        mean, std = evaluate_policy(self.model, self.eval_env, n_eval_episodes=self.n_episodes, deterministic=True)
+        self.eval_seconds += time.perf_counter() - started
+        row = {
+            "wall_clock_s": round(self.training_seconds(), 2),
+            "transitions": self.model.num_timesteps,
+            "gradient_steps": self.model._n_updates,
+            "eval_return_mean": round(float(mean), 2),
+            "eval_return_std": round(float(std), 2),
+        }
+        self.rows.append(row)
+        print(json.dumps(row), flush=True)
+        with open(self.csv_path, "w", newline="") as file:
+            writer = csv.DictWriter(file, COLUMNS)
+            writer.writeheader()
+            writer.writerows(self.rows)
+
+    def _on_training_start(self) -> None:
+        self.start = time.perf_counter()
+        self.next_evaluation = 0.0
+
+    def _on_step(self) -> bool:
+        elapsed = self.training_seconds()
+        if elapsed >= self.next_evaluation:
+            self._evaluate()
+            self.next_evaluation += self.every
+        return elapsed < self.budget
+
+    def _on_training_end(self) -> None:
+        self._evaluate()
+
+
+def parse_overrides(pairs: list[str]) -> dict:
+    """``key=value`` pairs, values parsed as YAML (``batch_size=1024``, ``policy_kwargs="dict(...)"``)."""
+    overrides = {}
+    for pair in pairs:
+        key, value = pair.split("=", 1)
+        overrides[key] = yaml.safe_load(value)
+    return overrides
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", choices=sorted(ALGOS), required=True)
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--budget-seconds", type=float, default=1800.0, help="training wall-clock budget")
+    parser.add_argument("--timesteps", type=int, default=None, help="transitions budget (default: the entry's n_timesteps)")
+    parser.add_argument("--eval-every", type=float, default=60.0, help="seconds of training between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override hyperparameters")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="CSV path (default: benchmarks/results/<env>/<algo>_seed<seed>.csv)"
+    )
+    args = parser.parse_args()
+
+    th.set_num_threads(args.threads)
+    entry, hyperparams = load_hyperparams(args.algo, args.env)
+    hyperparams.update(parse_overrides(args.set))
+    n_envs = int(hyperparams.get("n_envs", 1))
+    timesteps = args.timesteps or int(float(hyperparams["n_timesteps"]))
+    out = args.out or Path(__file__).parent / "results" / args.env / f"{args.algo}_seed{args.seed}.csv"
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    vec_env_kwargs = {"start_method": "fork"} if args.vec_env == "subproc" else None
+    vec_env_cls = SubprocVecEnv if args.vec_env == "subproc" else DummyVecEnv
+    env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed, vec_env_cls=vec_env_cls, vec_env_kwargs=vec_env_kwargs)
+    eval_env = make_vec_env(args.env, n_envs=min(args.eval_episodes, 10), seed=args.seed + 10_000)
+    kwargs = to_constructor_kwargs(hyperparams, env.action_space.shape[0])
+    model = ALGOS[args.algo](hyperparams.get("policy", "MlpPolicy"), env, seed=args.seed, verbose=0, **kwargs)
+
+    metadata = {
+        "command": " ".join(["python", *sys.argv]),
+        "algo": args.algo,
+        "env": args.env,
+        "seed": args.seed,
+        "hyperparams_entry": entry,
+        "hyperparams": {key: str(value) for key, value in hyperparams.items()},
+        "n_envs": n_envs,
+        "vec_env": args.vec_env,
+        "budget_seconds": args.budget_seconds,
+        "timesteps_budget": timesteps,
+        "machine": machine_info(),
+    }
+    out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))
+    callback = WallClockEvaluation(eval_env, args.budget_seconds, args.eval_every, args.eval_episodes, out)
+    model.learn(timesteps, callback=callback)
+    metadata["final"] = callback.rows[-1]
+    out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))
+
+
+if __name__ == "__main__":
+    main()

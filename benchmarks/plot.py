@@ -1,0 +1,107 @@
+"""Plots and threshold tables from the CSVs written by ``learning.py``.
+
+For every task folder in ``benchmarks/results/`` this writes ``<task>_wallclock.png`` and
+``<task>_transitions.png`` (evaluation return against training wall-clock and against
+transitions; mean over seeds with the min-max band) and prints a markdown table of the training
+wall-clock each algorithm needed to reach the task's return thresholds (per seed, and the mean).
+
+    python benchmarks/plot.py
+    python benchmarks/plot.py --results benchmarks/results --tasks HalfCheetah-v5
+"""
+
+import argparse
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+THRESHOLDS = {
+    "HalfCheetah-v5": [3000, 5000, 8000],
+    "Humanoid-v5": [1000, 3000, 5000],
+    "Hopper-v5": [2000, 3000],
+    "Walker2d-v5": [2000, 3000],
+    "Pendulum-v1": [-400, -250, -200],
+}
+LABELS = {"fasttd3": "FastTD3", "td3": "SB3 TD3", "sac": "SB3 SAC", "tqc": "sb3-contrib TQC"}
+
+
+def read_runs(task_folder: Path) -> dict[str, list[dict[str, np.ndarray]]]:
+    """:return: For each algorithm, one dict of columns per seed."""
+    runs = defaultdict(list)
+    for path in sorted(task_folder.glob("*_seed*.csv")):
+        algo = path.stem.rsplit("_seed", 1)[0]
+        with open(path) as file:
+            rows = list(csv.DictReader(file))
+        if rows:
+            runs[algo].append({key: np.array([float(row[key]) for row in rows]) for key in rows[0]})
+    return runs
+
+
+def first_time_reaching(run: dict[str, np.ndarray], threshold: float, x: str = "wall_clock_s") -> float | None:
+    """Training wall-clock (or transitions) at the first evaluation whose mean return reaches ``threshold``."""
+    reached = np.flatnonzero(run["eval_return_mean"] >= threshold)
+    return float(run[x][reached[0]]) if len(reached) else None
+
+
+def plot_task(task: str, runs: dict[str, list[dict[str, np.ndarray]]], out_folder: Path) -> None:
+    for x, label in (("wall_clock_s", "training wall-clock (s)"), ("transitions", "transitions")):
+        figure, axes = plt.subplots(figsize=(7, 4.5))
+        for algo, seeds in sorted(runs.items()):
+            grid = np.linspace(0, min(run[x][-1] for run in seeds), 200)
+            curves = np.stack([np.interp(grid, run[x], run["eval_return_mean"]) for run in seeds])
+            line = axes.plot(grid, curves.mean(axis=0), label=f"{LABELS.get(algo, algo)} ({len(seeds)} seeds)")[0]
+            axes.fill_between(grid, curves.min(axis=0), curves.max(axis=0), color=line.get_color(), alpha=0.2)
+        for threshold in THRESHOLDS.get(task, []):
+            axes.axhline(threshold, color="grey", linewidth=0.5, linestyle=":")
+        axes.set_xlabel(label)
+        axes.set_ylabel("evaluation return (10 episodes, deterministic)")
+        axes.set_title(task)
+        axes.legend()
+        figure.tight_layout()
+        suffix = "wallclock" if x == "wall_clock_s" else "transitions"
+        figure.savefig(out_folder / f"{task}_{suffix}.png", dpi=120)
+        plt.close(figure)
+
+
+def threshold_table(task: str, runs: dict[str, list[dict[str, np.ndarray]]]) -> str:
+    thresholds = THRESHOLDS.get(task, [])
+    lines = [
+        f"| {task} | seeds | " + " | ".join(f"time to {t} (s)" for t in thresholds) + " | final return | transitions |",
+        "|---|---|" + "---|" * len(thresholds) + "---|---|",
+    ]
+    for algo, seeds in sorted(runs.items()):
+        cells = []
+        for threshold in thresholds:
+            times = [first_time_reaching(run, threshold) for run in seeds]
+            reached = [t for t in times if t is not None]
+            per_seed = ", ".join("not reached" if t is None else f"{t:.0f}" for t in times)
+            mean = f"mean {np.mean(reached):.0f}" if len(reached) == len(times) else f"{len(reached)}/{len(times)} reached"
+            cells.append(f"{mean} ({per_seed})")
+        finals = ", ".join(f"{run['eval_return_mean'][-1]:.0f}" for run in seeds)
+        transitions = ", ".join(f"{run['transitions'][-1]:,.0f}" for run in seeds)
+        lines.append(f"| {LABELS.get(algo, algo)} | {len(seeds)} | " + " | ".join(cells) + f" | {finals} | {transitions} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--tasks", nargs="*", default=None)
+    args = parser.parse_args()
+    for task_folder in sorted(path for path in args.results.iterdir() if path.is_dir()):
+        if args.tasks and task_folder.name not in args.tasks:
+            continue
+        runs = read_runs(task_folder)
+        if runs:
+            plot_task(task_folder.name, runs, task_folder)
+            print(threshold_table(task_folder.name, runs))
+            print()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,248 @@
+"""Update throughput: samples/s of one full FastTD3 gradient step, against SB3's TD3 and the matmul roofline.
+
+A gradient step is a critic step, the actor step every ``policy_delay`` critic steps (counted
+as its share), and the Polyak update of the critic targets. For each configuration and mode
+(fp32 eager, bf16 eager, fp32 compiled, bf16 compiled) the table gives samples/s (batch size
+times gradient steps per second), the achieved matmul FLOP/s as a share of this machine's
+measured fp32 or bf16 matmul throughput (the roofline), the ratio to fp32 eager, and the
+first-call (compilation) time. SB3's ``TD3.train`` at its defaults is measured in the same run.
+
+    python benchmarks/update_throughput.py --threads 1
+    python benchmarks/update_throughput.py --device cuda --configs paper-4096 paper-32768
+"""
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from itertools import pairwise
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import TD3
+from stable_baselines3.common.logger import configure
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import machine_info
+
+from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.common.buffers import DeviceReplayBuffer
+
+
+@dataclass
+class Config:
+    name: str
+    obs_dim: int
+    action_dim: int
+    actor: list[int]
+    critic: list[int]
+    batch_size: int
+    num_atoms: int = 101
+
+
+CONFIGS = {
+    # The paper's architecture with Humanoid-v5 sizes
+    "paper-4096": Config("paper-4096", 348, 17, [512, 256, 128], [1024, 512, 256], 4096),
+    "paper-32768": Config("paper-32768", 348, 17, [512, 256, 128], [1024, 512, 256], 32768),
+    # The CPU configuration of hyperparams/fasttd3.yml for HalfCheetah-v5
+    "cpu-halfcheetah": Config("cpu-halfcheetah", 17, 6, [256, 256], [512, 512, 256], 2048),
+}
+# mode: (amp, compile)
+MODES = {
+    "fp32 eager": (False, False),
+    "bf16 eager": (True, False),
+    "fp32 compile": (False, True),
+    "bf16 compile": (True, True),
+}
+
+
+class ShapeEnv(gym.Env):
+    """An env with the given sizes, only used to build models."""
+
+    def __init__(self, obs_dim: int, action_dim: int):
+        self.observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def mlp_flops(sizes: list[int]) -> int:
+    """Multiply-add FLOPs (2 per MAC) of one forward pass through linear layers of these sizes."""
+    return sum(2 * a * b for a, b in pairwise(sizes))
+
+
+def gradient_step_flops(config: Config, policy_delay: int = 2, n_critics: int = 2, td3: bool = False) -> float:
+    """
+    Matmul FLOPs per sample of one gradient step. A backward pass costs one matmul per layer for
+    the weight gradient and one for the input gradient, except the first layer's input gradient
+    when the network's input needs none.
+
+    FastTD3: critic step = target actor forward (A) + target critics forward (C) + critics
+    forward, weight and input gradients (3C - C1); actor step = actor forward (A) + critics
+    forward (C) + critics input gradients only (C: the actor loss backpropagates with
+    ``inputs=actor parameters``) + actor weight and input gradients (2A - A1), counted once per
+    ``policy_delay`` critic steps. SB3's TD3 (``td3=True``): the actor loss uses the first critic
+    only but also computes its weight gradients.
+    """
+    actor = [config.obs_dim, *config.actor, config.action_dim]
+    critic = [config.obs_dim + config.action_dim, *config.critic, config.num_atoms]
+    a, c = mlp_flops(actor), n_critics * mlp_flops(critic)
+    a1, c1 = 2 * actor[0] * actor[1], n_critics * 2 * critic[0] * critic[1]
+    critic_step = a + c + 3 * c - c1
+    actor_step = 3 * a - a1 + (1.5 * c if td3 else 2 * c)
+    return critic_step + actor_step / policy_delay
+
+
+def matmul_roofline(device: th.device, dtype: th.dtype, repeats: int = 5) -> float:
+    """Measured FLOP/s of a large matmul, the best of ``repeats`` windows (the peak the update's matmuls can reach)."""
+    a = th.randn(4096, 1024, device=device, dtype=dtype)
+    b = th.randn(1024, 1024, device=device, dtype=dtype)
+    best = 0.0
+    for _ in range(repeats):
+        for _ in range(3):
+            a @ b
+        synchronize(device)
+        start = time.perf_counter()
+        for _ in range(10):
+            a @ b
+        synchronize(device)
+        best = max(best, 2 * 4096 * 1024 * 1024 * 10 / (time.perf_counter() - start))
+    return best
+
+
+def synchronize(device: th.device) -> None:
+    if device.type == "cuda":
+        th.cuda.synchronize()
+
+
+def filled_model(config: Config, device: th.device, amp: bool, compile: bool) -> FastTD3:
+    model = FastTD3(
+        "MlpPolicy",
+        ShapeEnv(config.obs_dim, config.action_dim),
+        batch_size=config.batch_size,
+        buffer_size=20_000,
+        num_atoms=config.num_atoms,
+        amp=amp,
+        compile=compile,
+        device=device,
+        seed=0,
+        policy_kwargs=dict(net_arch=dict(pi=config.actor, qf=config.critic)),
+    )
+    model.set_logger(configure(folder=None, format_strings=[]))
+    buffer = DeviceReplayBuffer(20_000, model.observation_space, model.action_space, device, n_envs=1)
+    generator = th.Generator(device=device).manual_seed(0)
+    for _ in range(2000):
+        ended = th.rand(1, device=device, generator=generator) < 0.01
+        buffer.store(
+            th.randn(1, config.obs_dim, device=device, generator=generator),
+            th.randn(1, config.obs_dim, device=device, generator=generator),
+            th.rand(1, config.action_dim, device=device, generator=generator) * 2 - 1,
+            th.randn(1, device=device, generator=generator),
+            ended,
+            th.zeros_like(ended),
+        )
+    model.replay_buffer = buffer
+    model.policy.update_normalizer(buffer.observations["observation"][0, :2000])
+    return model
+
+
+def time_steps(train_step, device: th.device, min_seconds: float, min_steps: int, windows: int = 3) -> float:
+    """
+    Seconds per gradient step: the best of ``windows`` timing windows (each at least ``min_steps``
+    steps and ``min_seconds / windows`` seconds), which discounts interference on a shared machine.
+    """
+    best = float("inf")
+    for _ in range(windows):
+        synchronize(device)
+        steps, start = 0, time.perf_counter()
+        while steps < min_steps or time.perf_counter() - start < min_seconds / windows:
+            train_step()
+            steps += 2
+        synchronize(device)
+        best = min(best, (time.perf_counter() - start) / steps)
+    return best
+
+
+def fasttd3_samples_per_second(config: Config, device: th.device, amp: bool, compile: bool, min_seconds: float):
+    model = filled_model(config, device, amp, compile)
+    start = time.perf_counter()
+    model.train(gradient_steps=2, batch_size=config.batch_size)  # compiles, if compiling
+    synchronize(device)
+    first_call = time.perf_counter() - start
+    model.train(gradient_steps=2, batch_size=config.batch_size)
+    seconds = time_steps(lambda: model.train(gradient_steps=2, batch_size=config.batch_size), device, min_seconds, 4)
+    if compile and not model._critic_loss_fn.is_compiled:
+        print(f"  ({config.name}: compilation failed, measured eagerly)")
+    return config.batch_size / seconds, first_call
+
+
+def td3_samples_per_second(device: th.device, obs_dim: int, action_dim: int, min_seconds: float) -> tuple[float, int]:
+    """SB3 TD3 at its defaults (batch 256, net_arch [400, 300]) on a filled buffer."""
+    model = TD3("MlpPolicy", ShapeEnv(obs_dim, action_dim), buffer_size=20_000, device=device, seed=0)
+    model.set_logger(configure(folder=None, format_strings=[]))
+    buffer = model.replay_buffer
+    rng = np.random.default_rng(0)
+    buffer.observations[:] = rng.normal(size=buffer.observations.shape)
+    buffer.next_observations[:] = rng.normal(size=buffer.next_observations.shape)
+    buffer.actions[:] = rng.uniform(-1, 1, size=buffer.actions.shape)
+    buffer.rewards[:] = rng.normal(size=buffer.rewards.shape)
+    buffer.full = True
+    model.train(gradient_steps=10, batch_size=model.batch_size)
+    seconds = time_steps(lambda: model.train(gradient_steps=2, batch_size=model.batch_size), device, min_seconds, 20)
+    return model.batch_size / seconds, model.batch_size
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--configs", nargs="*", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--modes", nargs="*", default=list(MODES), choices=list(MODES))
+    parser.add_argument("--min-seconds", type=float, default=6.0, help="timing duration per cell")
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    device = th.device(args.device)
+
+    info = machine_info()
+    print(f"Machine: {info['cpu']}, {info['cores']} cores, {info['cuda'] or 'no GPU'}; torch {info['torch']}")
+    print(f"Device: {device}; torch threads: {th.get_num_threads()}")
+    peaks = {False: matmul_roofline(device, th.float32), True: matmul_roofline(device, th.bfloat16)}
+    fp32_peak, bf16_peak = peaks[False] / 1e9, peaks[True] / 1e9
+    print(f"Matmul roofline (4096x1024 @ 1024x1024, best of 5): fp32 {fp32_peak:.0f} GFLOP/s, bf16 {bf16_peak:.0f} GFLOP/s")
+    print()
+    print("| config | batch | mode | samples/s | vs fp32 eager | GFLOP/s | roofline | first call (s) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name in args.configs:
+        config = CONFIGS[name]
+        flops = gradient_step_flops(config)
+        baseline = None
+        for mode in args.modes:
+            amp, compile = MODES[mode]
+            samples, first_call = fasttd3_samples_per_second(config, device, amp, compile, args.min_seconds)
+            baseline = baseline or (samples if mode == "fp32 eager" else None)
+            ratio = f"{samples / baseline:.2f}x" if baseline else "-"
+            achieved = samples * flops
+            print(
+                f"| {name} | {config.batch_size} | {mode} | {samples:,.0f} | {ratio} | {achieved / 1e9:.0f} | "
+                f"{100 * achieved / peaks[amp]:.0f}% of {'bf16' if amp else 'fp32'} | {first_call:.1f} |",
+                flush=True,
+            )
+        td3_samples, td3_batch = td3_samples_per_second(device, config.obs_dim, config.action_dim, args.min_seconds)
+        td3_config = Config("td3", config.obs_dim, config.action_dim, [400, 300], [400, 300], td3_batch, num_atoms=1)
+        td3_flops = gradient_step_flops(td3_config, td3=True)
+        print(
+            f"| SB3 TD3 defaults, {config.obs_dim}-d obs | {td3_batch} | fp32 eager | {td3_samples:,.0f} | - | "
+            f"{td3_samples * td3_flops / 1e9:.0f} | {100 * td3_samples * td3_flops / peaks[False]:.0f}% of fp32 | - |",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,153 @@
+"""Dict observations: asymmetric actor-critic (critic-only privileged keys) and symmetric dicts."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.fasttd3.policies import resolve_observation_keys
+
+SMALL = dict(batch_size=64, num_atoms=21, v_min=-1600.0, v_max=0.0, learning_starts=32, policy_kwargs=dict(net_arch=[32, 32]))
+
+
+class NoisyPendulum(gym.ObservationWrapper):
+    """Pendulum whose actor observation ``state`` is noisy, with the true state as ``privileged_state``."""
+
+    def __init__(self, env: gym.Env, noise_std: float = 0.2):
+        super().__init__(env)
+        self.noise_std = noise_std
+        box = env.observation_space
+        self.observation_space = spaces.Dict(
+            {
+                "state": spaces.Box(-np.inf, np.inf, box.shape, np.float32),
+                "privileged_state": box,
+            }
+        )
+
+    def observation(self, observation):
+        noise = self.np_random.normal(0.0, self.noise_std, size=observation.shape)
+        return {"state": (observation + noise).astype(np.float32), "privileged_state": observation}
+
+
+def noisy_pendulum(n_envs: int = 2, seed: int = 0, noise_std: float = 0.2):
+    return make_vec_env(
+        "Pendulum-v1", n_envs=n_envs, seed=seed, wrapper_class=NoisyPendulum, wrapper_kwargs={"noise_std": noise_std}
+    )
+
+
+def test_key_resolution():
+    def space(*keys):
+        return spaces.Dict({key: spaces.Box(-1, 1, (2,)) for key in keys})
+
+    assert resolve_observation_keys(spaces.Box(-1, 1, (3,)), None, None) == (None, [])
+    assert resolve_observation_keys(space("state", "privileged_state"), None, None) == (["state"], ["privileged_state"])
+    assert resolve_observation_keys(space("policy", "critic"), None, None) == (["policy"], ["critic"])
+    assert resolve_observation_keys(space("a", "b"), None, None) == (["a", "b"], [])  # symmetric
+    assert resolve_observation_keys(space("a", "b", "c"), ["a"], None) == (["a"], ["b", "c"])
+    assert resolve_observation_keys(space("a", "b", "c"), None, ["c"]) == (["a", "b"], ["c"])
+    with pytest.raises(ValueError, match=r"\['nope'\] are not in the observation space"):
+        resolve_observation_keys(space("a", "b"), ["nope"], None)
+    with pytest.raises(ValueError, match=r"\['a'\] are given both"):
+        resolve_observation_keys(space("a", "b"), ["a"], ["a", "b"])
+    with pytest.raises(ValueError, match="The actor needs at least one observation key"):
+        resolve_observation_keys(space("a", "b"), None, ["a", "b"])
+    with pytest.raises(ValueError, match="need a Dict observation space"):
+        resolve_observation_keys(spaces.Box(-1, 1, (3,)), ["a"], None)
+
+
+def test_actor_never_sees_critic_only_keys():
+    model = FastTD3("MultiInputPolicy", noisy_pendulum(), seed=0, **SMALL)
+    assert (model.policy.actor_keys, model.policy.critic_only_keys) == (["state"], ["privileged_state"])
+    model.learn(200)
+    # Inputs: the actor reads 3 features, the critic 3 + 3 (+1 action)
+    assert model.actor.mu[0].in_features == 3 and model.critic.q_networks[0][0].in_features == 7
+    assert model.policy.critic_obs_normalizer.count > 0
+    obs = {"state": np.random.randn(16, 3).astype(np.float32), "privileged_state": np.random.randn(16, 3).astype(np.float32)}
+    actions, _ = model.predict(obs, deterministic=True)
+    perturbed = {"state": obs["state"], "privileged_state": obs["privileged_state"] * 100 + 7}
+    assert np.array_equal(model.predict(perturbed, deterministic=True)[0], actions)
+    # Deployment: the privileged key may be absent altogether
+    assert np.array_equal(model.predict({"state": obs["state"]}, deterministic=True)[0], actions)
+    # ...while the critic does depend on it
+    obs_tensor = {key: th.as_tensor(value) for key, value in obs.items()}
+    perturbed_tensor = {key: th.as_tensor(value) for key, value in perturbed.items()}
+    q = model.critic.q_values(model.policy.network_inputs(obs_tensor)[1], th.as_tensor(actions) / 2)
+    q_perturbed = model.critic.q_values(model.policy.network_inputs(perturbed_tensor)[1], th.as_tensor(actions) / 2)
+    assert not th.allclose(q, q_perturbed)
+
+
+def test_buffer_stores_each_key_once_and_n_step_works():
+    model = FastTD3("MultiInputPolicy", noisy_pendulum(), seed=0, n_steps=3, **SMALL)
+    model.learn(120)
+    stored = model.replay_buffer.observations
+    assert set(stored) == {"state", "privileged_state"}
+    assert all(tensor.shape[:2] == (2, model.replay_buffer.buffer_size) for tensor in stored.values())
+    assert model._n_updates > 0
+
+
+def test_symmetric_dict_observations():
+    def env_fn():
+        return gym.wrappers.TransformObservation(
+            gym.make("Pendulum-v1"),
+            lambda obs: {"angle": obs[:2], "velocity": obs[2:]},
+            spaces.Dict({"angle": spaces.Box(-1, 1, (2,)), "velocity": spaces.Box(-8, 8, (1,))}),
+        )
+
+    model = FastTD3("MultiInputPolicy", make_vec_env(env_fn, n_envs=2, seed=0), seed=0, **SMALL)
+    assert model.policy.actor_keys == ["angle", "velocity"] and model.policy.critic_only_keys == []
+    assert model.policy.critic_obs_normalizer is None
+    model.learn(100)
+    assert model.predict({"angle": np.zeros(2, np.float32), "velocity": np.zeros(1, np.float32)})[0].shape == (1,)
+
+
+def test_save_load_keeps_keys_and_normalizers(tmp_path):
+    model = FastTD3("MultiInputPolicy", noisy_pendulum(), seed=0, **SMALL)
+    model.learn(100)
+    model.save(tmp_path / "model.zip")
+    loaded = FastTD3.load(tmp_path / "model.zip")
+    assert (loaded.policy.actor_keys, loaded.policy.critic_only_keys) == (["state"], ["privileged_state"])
+    for key, value in model.policy.state_dict().items():
+        assert th.equal(value, loaded.policy.state_dict()[key]), key
+
+
+class ImageDictEnv(gym.Env):
+    observation_space = spaces.Dict(
+        {"state": spaces.Box(-1, 1, (3,), np.float32), "camera": spaces.Box(0, 255, (16, 16, 3), np.uint8)}
+    )
+    action_space = spaces.Box(-1, 1, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def test_bad_dict_spaces_are_refused_naming_the_key():
+    with pytest.raises(ValueError, match="Image observations are not supported yet by FastTD3 \\('camera'"):
+        FastTD3("MultiInputPolicy", ImageDictEnv())
+    with pytest.raises(ValueError, match=r"\['proprio'\] are not in the observation space"):
+        FastTD3("MultiInputPolicy", noisy_pendulum(), policy_kwargs=dict(actor_keys=["proprio"]))
+    with pytest.raises(ValueError, match="The actor needs at least one observation key"):
+        FastTD3("MultiInputPolicy", noisy_pendulum(), policy_kwargs=dict(critic_only_keys=["state", "privileged_state"]))
+
+
+@pytest.mark.slow
+def test_asymmetric_agent_learns_from_a_noisy_actor_observation():
+    # The actor sees the pendulum through noise (std 0.2 on cos, sin and the velocity); the critic sees the true state
+    model = FastTD3(
+        "MultiInputPolicy",
+        noisy_pendulum(n_envs=16, seed=0),
+        seed=0,
+        batch_size=512,
+        v_min=-1600.0,
+        v_max=0.0,
+        policy_kwargs=dict(net_arch=dict(pi=[64, 64], qf=[256, 256])),
+    )
+    model.learn(20_000)
+    mean_return, _ = evaluate_policy(model, noisy_pendulum(n_envs=1, seed=100), n_eval_episodes=10)
+    assert mean_return > -400, f"mean return {mean_return:.1f}"

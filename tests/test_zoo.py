@@ -1,0 +1,117 @@
+"""RL Zoo integration: the literal zoo commands in subprocesses, the hook, the sampler and the shipped hyperparameters."""
+
+import os
+import site
+import subprocess
+import sys
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.zoo import HYPERPARAMS_FILE
+from sb3_fasttd3.zoo.hyperparams_opt import sample_fasttd3_params
+
+HOOK_INSTALLED = any(
+    (Path(path) / "sb3_fasttd3_zoo_hook.pth").exists() for path in [*site.getsitepackages(), site.getusersitepackages()]
+)
+needs_hook = pytest.mark.skipif(
+    not HOOK_INSTALLED,
+    reason="the .pth hook is installed by a regular (non-editable) install, as .ci/run does; "
+    "editable installs use `python -m sb3_fasttd3.zoo`",
+)
+# Small and fast: a few hundred transitions, no periodic evaluation
+TINY = ["--env", "Pendulum-v1", "--eval-freq", "-1", "--seed", "0", "--num-threads", "1"]
+
+
+def run(args: list[str], cwd: Path, disable_hook: bool = False) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    if disable_hook:
+        env["SB3_FASTTD3_DISABLE_ZOO_HOOK"] = "1"
+    # cwd is a temporary folder: the installed package is what runs, as for a user
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+
+
+def trained_model(log_folder: Path) -> Path:
+    (model,) = log_folder.glob("fasttd3/Pendulum-v1_*/Pendulum-v1.zip")
+    return model
+
+
+@pytest.mark.slow
+@needs_hook
+def test_literal_zoo_train_enjoy_and_continue(tmp_path):
+    result = run(["-m", "rl_zoo3.train", "--algo", "fasttd3", *TINY, "-n", "320", "-f", "logs"], tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "sb3_fasttd3/hyperparams/fasttd3.yml" in result.stdout  # the shipped file, without -conf
+    model_path = trained_model(tmp_path / "logs")
+    assert FastTD3.load(model_path).num_timesteps == 320
+
+    result = run(
+        ["-m", "rl_zoo3.enjoy", "--algo", "fasttd3", "--env", "Pendulum-v1", "-f", "logs", "-n", "250", "--no-render"],
+        tmp_path,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "Mean reward" in result.stdout
+
+    # -i continues from the saved weights (the zoo restarts the timestep counter, as for SB3's algorithms)
+    continue_args = ["-m", "rl_zoo3.train", "--algo", "fasttd3", *TINY, "-n", "320", "-f", "more", "-i", str(model_path)]
+    result = run(continue_args, tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    first, continued = FastTD3.load(model_path), FastTD3.load(trained_model(tmp_path / "more"))
+    # 20 vector steps of 16 envs, the last 10 after learning_starts, 2 gradient steps each, in each run
+    assert first._n_updates == 20 and continued._n_updates == 40
+
+
+@pytest.mark.slow
+@needs_hook
+def test_zoo_optimize_runs_two_trials(tmp_path):
+    args = ["-m", "rl_zoo3.train", "--algo", "fasttd3", *TINY, "-n", "200", "-f", "logs", "-optimize"]
+    args += ["--n-trials", "2", "--n-jobs", "1", "--sampler", "random", "--pruner", "none"]
+    args += ["--n-evaluations", "1", "--eval-episodes", "1", "--no-optim-plots"]
+    result = run(args, tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "Number of finished trials:  2" in result.stdout
+
+
+def test_disabled_hook_gives_the_zoo_error_and_the_explicit_route_works(tmp_path):
+    result = run(["-m", "rl_zoo3.train", "--algo", "fasttd3", *TINY, "-n", "100"], tmp_path, disable_hook=True)
+    assert result.returncode == 2
+    assert "invalid choice: 'fasttd3'" in result.stderr
+    # The explicit route registers FastTD3 itself (this is also what editable installs use)
+    result = run(["-m", "sb3_fasttd3.zoo", "train", "--algo", "fasttd3", *TINY, "-n", "160", "-f", "logs"], tmp_path, True)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert FastTD3.load(trained_model(tmp_path / "logs")).num_timesteps == 160
+
+
+def test_the_hook_does_not_import_torch_at_start():
+    result = subprocess.run(
+        [sys.executable, "-c", "import sys; print('torch' in sys.modules, 'sb3_fasttd3' in sys.modules)"],
+        capture_output=True,
+        text=True,
+    )
+    assert result.stdout.strip() == "False False"
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_sampled_hyperparameters_build_a_model(seed):
+    trial = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=seed)).ask()
+    kwargs = sample_fasttd3_params(trial, n_actions=1, n_envs=4, additional_args={})
+    assert kwargs["v_min"] < kwargs["v_max"] and kwargs["std_min"] <= kwargs["std_max"]
+    model = FastTD3("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4), buffer_size=4000, **kwargs)
+    assert model.batch_size >= 4
+
+
+def test_every_shipped_entry_builds_a_model():
+    with open(HYPERPARAMS_FILE) as file:
+        entries = yaml.safe_load(file)
+    from torch import nn  # noqa: F401  (entries may name activations)
+
+    for env_id, entry in entries.items():
+        kwargs = {key: value for key, value in entry.items() if key not in ("n_timesteps", "n_envs", "policy")}
+        if isinstance(kwargs.get("policy_kwargs"), str):
+            kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])
+        model = FastTD3(entry["policy"], make_vec_env(env_id, n_envs=entry.get("n_envs", 1)), **kwargs)
+        assert model.n_envs == entry.get("n_envs", 1), env_id
