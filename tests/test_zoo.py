@@ -12,7 +12,8 @@ import yaml
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_fasttd3 import FastTD3
-from sb3_fasttd3.zoo import HYPERPARAMS_FILE
+from sb3_fasttd3.common.vec_env import has_tensor_step
+from sb3_fasttd3.zoo import HYPERPARAMS_FILE, backend_task, make_backend_env
 from sb3_fasttd3.zoo.hyperparams_opt import sample_fasttd3_params
 
 HOOK_INSTALLED = any(
@@ -76,6 +77,25 @@ def test_zoo_optimize_runs_two_trials(tmp_path):
     assert "Number of finished trials:  2" in result.stdout
 
 
+@pytest.mark.slow
+@needs_hook
+def test_zoo_trains_and_enjoys_on_a_batched_backend(tmp_path):
+    (tmp_path / "hopper.yml").write_text(
+        "envpool/Hopper-v5:\n  n_timesteps: 480\n  policy: MlpPolicy\n  n_envs: 8\n  batch_size: 64\n"
+        "  learning_starts: 80\n  policy_kwargs: 'dict(net_arch=[32, 32])'\n"
+    )
+    args = ["-m", "rl_zoo3.train", "--algo", "fasttd3", "--env", "envpool/Hopper-v5", "--eval-freq", "240"]
+    result = run([*args, "--eval-episodes", "2", "--seed", "0", "-f", "logs", "-conf", "hopper.yml"], tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    (model_path,) = (tmp_path / "logs").glob("fasttd3/envpool-Hopper-v5_*/envpool-Hopper-v5.zip")
+    model = FastTD3.load(model_path)
+    assert model.num_timesteps == 480 and model.n_envs == 8
+    result = run(
+        ["-m", "rl_zoo3.enjoy", "--algo", "fasttd3", "--env", "envpool/Hopper-v5", "-f", "logs", "-n", "300"], tmp_path
+    )
+    assert result.returncode == 0 and "Mean reward" in result.stdout, result.stderr[-3000:]
+
+
 def test_disabled_hook_gives_the_zoo_error_and_the_explicit_route_works(tmp_path):
     result = run(["-m", "rl_zoo3.train", "--algo", "fasttd3", *TINY, "-n", "100"], tmp_path, disable_hook=True)
     assert result.returncode == 2
@@ -104,14 +124,46 @@ def test_sampled_hyperparameters_build_a_model(seed):
     assert model.batch_size >= 4
 
 
-def test_every_shipped_entry_builds_a_model():
-    with open(HYPERPARAMS_FILE) as file:
-        entries = yaml.safe_load(file)
+def entry_kwargs(entry: dict) -> dict:
     from torch import nn  # noqa: F401  (entries may name activations)
 
+    kwargs = {key: value for key, value in entry.items() if key not in ("n_timesteps", "n_envs", "policy")}
+    if isinstance(kwargs.get("policy_kwargs"), str):
+        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])
+    return kwargs
+
+
+def test_every_cpu_entry_builds_a_model():
+    with open(HYPERPARAMS_FILE) as file:
+        entries = yaml.safe_load(file)
     for env_id, entry in entries.items():
-        kwargs = {key: value for key, value in entry.items() if key not in ("n_timesteps", "n_envs", "policy")}
-        if isinstance(kwargs.get("policy_kwargs"), str):
-            kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])
-        model = FastTD3(entry["policy"], make_vec_env(env_id, n_envs=entry.get("n_envs", 1)), **kwargs)
-        assert model.n_envs == entry.get("n_envs", 1), env_id
+        n_envs = entry.get("n_envs", 1)
+        if env_id.startswith("playground/"):
+            # (JAX compilation takes minutes: checked in test_playground.py) the arguments alone
+            FastTD3(entry["policy"], None, **entry_kwargs(entry), _init_setup_model=False)
+            continue
+        env = make_backend_env(env_id, n_envs, seed=0) if backend_task(env_id) else make_vec_env(env_id, n_envs=n_envs)
+        model = FastTD3(entry["policy"], env, **entry_kwargs(entry))
+        assert model.n_envs == n_envs, env_id
+        env.close()
+
+
+def test_gpu_entries_are_valid():
+    from sb3_fasttd3.hyperparams.gpu import hyperparams
+
+    assert {
+        "playground/T1JoystickFlatTerrain",
+        "playground/G1JoystickFlatTerrain",
+        "envpool/Humanoid-v5",
+    } <= hyperparams.keys()
+    for env_id, entry in hyperparams.items():
+        assert entry["batch_size"] == 32768 and entry["n_envs"] >= 128, env_id
+        FastTD3(entry["policy"], None, **entry_kwargs(entry), _init_setup_model=False)
+
+
+def test_prefixed_env_ids_make_batched_envs():
+    assert backend_task("envpool/Hopper-v5") == ("envpool", "Hopper-v5")
+    assert backend_task("playground/CheetahRun") == ("playground", "CheetahRun")
+    assert backend_task("Hopper-v5") is None and backend_task("ALE/Pong-v5") is None
+    env = make_backend_env("envpool/Hopper-v5", 3, seed=2**32 - 5)  # the zoo draws uint32 seeds
+    assert env.num_envs == 3 and has_tensor_step(env)

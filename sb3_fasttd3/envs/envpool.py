@@ -115,5 +115,8 @@ def make_envpool_env(
     if task_id not in tasks:
         matches = difflib.get_close_matches(task_id, tasks, n=5, cutoff=0.4)
         raise ValueError(f"Unknown EnvPool task {task_id!r}; close matches: {matches or 'none'}")
-    pool = envpool.make(task_id, env_type="gymnasium", num_envs=n_envs, seed=seed, num_threads=num_threads, **envpool_kwargs)
+    # EnvPool takes int32 seeds (RL Zoo draws uint32 ones)
+    pool = envpool.make(
+        task_id, env_type="gymnasium", num_envs=n_envs, seed=seed % 2**31, num_threads=num_threads, **envpool_kwargs
+    )
     return EnvPoolVecEnv(pool, device)

@@ -86,6 +86,7 @@ class PlaygroundVecEnv(TensorVecEnv):
             reset, step = batched.reset, batched.step
         else:
             reset, step = jax.vmap(env.reset), jax.vmap(env.step)
+        self._env_step = jax.jit(step)
         self._reset_fn = jax.jit(functools.partial(self._reset_batch, reset, n_envs))
         self._step_fn = jax.jit(functools.partial(self._step_batch, reset, step, n_envs, self.episode_length))
         self._state: Any = None
@@ -123,7 +124,7 @@ class PlaygroundVecEnv(TensorVecEnv):
         terminated = next_state.done > 0.5
         truncated = (steps >= episode_length) & ~terminated
         ended = terminated | truncated
-        final_obs = next_state.obs
+        final_obs, rewards = next_state.obs, next_state.reward
 
         def reset_ended(current):
             fresh = reset(jax.random.split(key, n_envs))
@@ -135,7 +136,11 @@ class PlaygroundVecEnv(TensorVecEnv):
 
         next_state = jax.lax.cond(ended.any(), reset_ended, lambda current: current, next_state)
         steps = jnp.where(ended, 0, steps)
-        return next_state, steps, next_state.obs, next_state.reward, terminated, truncated, final_obs
+        return next_state, steps, next_state.obs, rewards, terminated, truncated, final_obs
+
+    def step_without_reset(self, state: Any, actions: Any) -> Any:
+        """The batched Playground step alone (no time limit, no reset), e.g. to check the auto-reset against."""
+        return self._env_step(state, actions)
 
     def _to_torch(self, value: Any) -> TensorObs:
         if isinstance(value, dict):

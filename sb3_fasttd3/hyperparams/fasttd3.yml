@@ -1,8 +1,14 @@
-# FastTD3 hyperparameters in RL Zoo's format (python -m rl_zoo3.train --algo fasttd3 --env <id>).
+# FastTD3 hyperparameters in RL Zoo's format, tuned for a CPU machine (2 cores, AMX bf16):
+#   python -m rl_zoo3.train --algo fasttd3 --env <id>
+# Paper-scale settings for GPUs (batch 32768, 1024+ envs): -conf sb3_fasttd3.hyperparams.gpu
 # Counts follow SB3: n_timesteps, buffer_size and learning_starts are transitions summed over envs;
 # buffer_size defaults to 10240 transitions per env and learning_starts to 10 vector steps.
+# Each entry's comment gives what it reached, in how much training wall-clock, on which machine;
+# the runs, commands and CSVs are in benchmarks/README.md and benchmarks/results/.
+# "2-core CPU" below: Intel Xeon (AMX, avx512-bf16), 2 cores, 24 GiB, torch 2.13.0 CPU, 1 torch
+# thread per run, two runs side by side.
 
-# Solved (> -250) by 20k transitions in 35-60 s on a 2-core CPU, seeds 0-4 (benchmarks/README.md)
+# Solved (> -250) by 20k transitions in 35-60 s, seeds 0-4 (tests/test_learning.py)
 Pendulum-v1:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
@@ -12,11 +18,83 @@ Pendulum-v1:
   v_max: 0.0
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], qf=[256, 256]))"
 
-HalfCheetah-v5:
+# The MuJoCo v5 locomotion tasks: 32 envs, 2 gradient steps of 2048 samples per vector step
+# (128 gradient samples per transition, as SB3's TD3 spends 256), small bf16 networks.
+HalfCheetah-v5: &mujoco-cpu
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
-  n_envs: 16
+  n_envs: 32
   batch_size: 2048
   v_min: -250.0
   v_max: 1250.0
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))"
+
+Hopper-v5:
+  <<: *mujoco-cpu
+  v_min: -100.0
+  v_max: 500.0
+
+Walker2d-v5:
+  <<: *mujoco-cpu
+  v_min: -100.0
+  v_max: 600.0
+
+Ant-v5:
+  <<: *mujoco-cpu
+  v_min: -250.0
+  v_max: 800.0
+
+Humanoid-v5:
+  <<: *mujoco-cpu
+  n_timesteps: !!float 3e6
+  v_min: -100.0
+  v_max: 1000.0
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
+
+# Rewards of order 100 per step: scaled by the running return std into the default support
+HumanoidStandup-v5:
+  <<: *mujoco-cpu
+  n_timesteps: !!float 3e6
+  normalize_reward: true
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
+
+# EnvPool backend (pip install 'sb3-fasttd3[envpool]'): --env envpool/<task>
+envpool/HalfCheetah-v5:
+  <<: *mujoco-cpu
+
+envpool/Humanoid-v5:
+  <<: *mujoco-cpu
+  n_timesteps: !!float 3e6
+  v_min: -100.0
+  v_max: 1000.0
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
+
+# EnvPool's port of Playground's T1 humanoid: asymmetric state / privileged_state observations.
+# CPU-sized version of the paper's Playground settings (gamma 0.97, support +-10).
+envpool/T1JoystickFlatTerrain-v1: &playground-cpu
+  n_timesteps: !!float 2e6
+  policy: 'MultiInputPolicy'
+  n_envs: 64
+  batch_size: 2048
+  gamma: 0.97
+  v_min: -10.0
+  v_max: 10.0
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
+
+envpool/G1JoystickFlatTerrain-v1:
+  <<: *playground-cpu
+
+# MuJoCo Playground backend (pip install 'sb3-fasttd3[playground]', JAX): --env playground/<task>.
+# dm_control-suite tasks run offline; on CPU use env_kwargs config_overrides={"impl": "jax"} (the default).
+playground/CheetahRun:
+  n_timesteps: !!float 1e6
+  policy: 'MlpPolicy'
+  n_envs: 64
+  batch_size: 2048
+  gamma: 0.99
+  n_steps: 3
+  v_min: -500.0
+  v_max: 500.0
+  std_min: 0.1
+  target_policy_noise: 0.1
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"

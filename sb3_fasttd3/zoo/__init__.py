@@ -3,15 +3,58 @@
 :func:`register` adds FastTD3 to rl_zoo3's tables. It runs automatically when rl_zoo3 is imported
 (through the ``sb3_fasttd3_zoo_hook`` import hook installed with the package), or explicitly with
 ``python -m sb3_fasttd3.zoo train|enjoy|record_video ...``, which also works in editable installs.
+
+Batched backends are reached through env-id prefixes: ``--env envpool/T1JoystickFlatTerrain-v1``
+or ``--env playground/CheetahRun`` make the zoo create one batched VecEnv of ``n_envs`` envs
+(``env_kwargs`` go to :func:`~sb3_fasttd3.envs.envpool.make_envpool_env` or
+:func:`~sb3_fasttd3.envs.playground.make_playground_env`) instead of ``n_envs`` gymnasium envs.
 """
 
+import importlib
 import inspect
 import sys
 from pathlib import Path
+from typing import Any
 
 ALGO_NAME = "fasttd3"
 #: The tuned hyperparameters, used when no ``-conf`` file is given
 HYPERPARAMS_FILE = Path(__file__).resolve().parent.parent / "hyperparams" / "fasttd3.yml"
+#: Env-id prefix -> the function that makes a batched VecEnv of that backend
+BACKENDS = {
+    "envpool": "sb3_fasttd3.envs.envpool:make_envpool_env",
+    "playground": "sb3_fasttd3.envs.playground:make_playground_env",
+}
+
+
+def backend_task(env_id: str) -> tuple[str, str] | None:
+    """:return: ``(backend, task)`` for an id such as ``envpool/Humanoid-v5``, else None."""
+    prefix, separator, task = env_id.partition("/")
+    return (prefix, task) if separator and prefix in BACKENDS else None
+
+
+def make_backend_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None):
+    """One batched VecEnv of ``n_envs`` envs for a prefixed env id (see :data:`BACKENDS`)."""
+    backend, task = backend_task(env_id)  # type: ignore[misc]
+    module, function = BACKENDS[backend].split(":")
+    return getattr(importlib.import_module(module), function)(task, n_envs=n_envs, seed=seed, **(env_kwargs or {}))
+
+
+def _batched_backend_only(**kwargs):
+    raise RuntimeError(
+        "Envs of the envpool/ and playground/ prefixes are batched: create them with "
+        "sb3_fasttd3.zoo.make_backend_env (RL Zoo does so once sb3_fasttd3.zoo.register() ran)"
+    )
+
+
+def _register_backend_ids(argv: list[str]) -> None:
+    """Register the prefixed env ids named on the command line, so that the zoo's registry check accepts them."""
+    import gymnasium as gym
+
+    values = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg in ("--env", "--eval-env")]
+    values += [arg.split("=", 1)[1] for arg in argv if arg.startswith(("--env=", "--eval-env="))]
+    for env_id in values:
+        if backend_task(env_id) and env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=_batched_backend_only)
 
 
 def register() -> None:
@@ -22,9 +65,14 @@ def register() -> None:
     from sb3_fasttd3 import FastTD3
 
     # A module can be in sys.modules while it is still being executed: look its tables up with getattr
-    algos = getattr(sys.modules.get("rl_zoo3.utils"), "ALGOS", None)
+    utils = sys.modules.get("rl_zoo3.utils")
+    algos = getattr(utils, "ALGOS", None)
     if algos is not None:
         algos.setdefault(ALGO_NAME, FastTD3)
+        _register_backend_ids(sys.argv)
+    create_test_env = getattr(utils, "create_test_env", None)
+    if create_test_env is not None and not getattr(create_test_env, "_fasttd3_backends", False):
+        utils.create_test_env = _with_backends_for_test_envs(create_test_env)
 
     hyperparams_opt = sys.modules.get("rl_zoo3.hyperparams_opt")
     if hasattr(hyperparams_opt, "HYPERPARAMS_CONVERTER"):
@@ -38,10 +86,26 @@ def register() -> None:
         _default_to_fasttd3_hyperparams(experiment_manager)
 
 
+def _with_backends_for_test_envs(create_test_env):
+    """``rl_zoo3.create_test_env`` (enjoy, record_video) that makes prefixed ids with their batched backend."""
+
+    def wrapped(env_id: str, n_envs: int = 1, *args, **kwargs):
+        if backend_task(env_id) is None:
+            return create_test_env(env_id, n_envs, *args, **kwargs)
+        return make_backend_env(env_id, n_envs, seed=kwargs.get("seed", 0), env_kwargs=kwargs.get("env_kwargs"))
+
+    wrapped._fasttd3_backends = True  # type: ignore[attr-defined]
+    return wrapped
+
+
 def _default_to_fasttd3_hyperparams(experiment_manager: type) -> None:
-    """Make ``ExperimentManager`` read FastTD3's shipped hyperparameter file when no ``-conf`` is given."""
+    """
+    Make ``ExperimentManager`` read FastTD3's shipped hyperparameter file when no ``-conf`` is given,
+    and create the envs of prefixed ids with their batched backend.
+    """
     original_init = experiment_manager.__init__
     signature = inspect.signature(original_init)
+    original_create_envs = experiment_manager.create_envs
 
     def __init__(self, *args, **kwargs):
         bound = signature.bind(self, *args, **kwargs)
@@ -49,6 +113,16 @@ def _default_to_fasttd3_hyperparams(experiment_manager: type) -> None:
             bound.arguments["config"] = str(HYPERPARAMS_FILE)
         original_init(*bound.args, **bound.kwargs)
 
+    def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False):
+        if backend_task(self.env_name.gym_id) is None:
+            return original_create_envs(self, n_envs, eval_env, no_log)
+        env_kwargs = self.eval_env_kwargs if eval_env else self.env_kwargs
+        # Evaluation envs get other seeds than the training envs
+        seed = self.seed + (10_000 if eval_env else 0)
+        return make_backend_env(self.env_name.gym_id, n_envs, seed, env_kwargs)
+
     __init__.__doc__ = original_init.__doc__
+    create_envs.__doc__ = original_create_envs.__doc__
     experiment_manager.__init__ = __init__
+    experiment_manager.create_envs = create_envs
     experiment_manager._fasttd3_defaults = True
