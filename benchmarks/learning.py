@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import load_hyperparams, machine_info, to_constructor_kwargs
 
 from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.zoo import backend_task, make_backend_env
 
 ALGOS = {"fasttd3": FastTD3, "td3": TD3, "sac": SAC, "tqc": TQC}
 COLUMNS = ["wall_clock_s", "transitions", "gradient_steps", "eval_return_mean", "eval_return_std"]
@@ -114,13 +115,20 @@ def main() -> None:
     hyperparams.update(parse_overrides(args.set))
     n_envs = int(hyperparams.get("n_envs", 1))
     timesteps = args.timesteps or int(float(hyperparams["n_timesteps"]))
-    out = args.out or Path(__file__).parent / "results" / args.env / f"{args.algo}_seed{args.seed}.csv"
+    out = args.out or Path(__file__).parent / "results" / args.env.replace("/", "-") / f"{args.algo}_seed{args.seed}.csv"
     out.parent.mkdir(parents=True, exist_ok=True)
 
-    vec_env_kwargs = {"start_method": "fork"} if args.vec_env == "subproc" else None
-    vec_env_cls = SubprocVecEnv if args.vec_env == "subproc" else DummyVecEnv
-    env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed, vec_env_cls=vec_env_cls, vec_env_kwargs=vec_env_kwargs)
-    eval_env = make_vec_env(args.env, n_envs=min(args.eval_episodes, 10), seed=args.seed + 10_000)
+    n_eval_envs = min(args.eval_episodes, 10)
+    if backend_task(args.env) is not None:
+        # envpool/<task> or playground/<task>: one batched env (EnvPool workers limited to the torch threads)
+        env_kwargs = {"num_threads": args.threads} if args.env.startswith("envpool/") else {}
+        env = make_backend_env(args.env, n_envs, args.seed, env_kwargs)
+        eval_env = make_backend_env(args.env, n_eval_envs, args.seed + 10_000, env_kwargs)
+    else:
+        vec_env_kwargs = {"start_method": "fork"} if args.vec_env == "subproc" else None
+        vec_env_cls = SubprocVecEnv if args.vec_env == "subproc" else DummyVecEnv
+        env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed, vec_env_cls=vec_env_cls, vec_env_kwargs=vec_env_kwargs)
+        eval_env = make_vec_env(args.env, n_envs=n_eval_envs, seed=args.seed + 10_000)
     kwargs = to_constructor_kwargs(hyperparams, env.action_space.shape[0])
     model = ALGOS[args.algo](hyperparams.get("policy", "MlpPolicy"), env, seed=args.seed, verbose=0, **kwargs)
 
