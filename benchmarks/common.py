@@ -12,7 +12,10 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 import sb3_fasttd3
 
-FASTTD3_HYPERPARAMS = Path(sb3_fasttd3.__file__).parent / "hyperparams" / "fasttd3.yml"
+FASTTD3_HYPERPARAMS = {
+    "cpu": Path(sb3_fasttd3.__file__).parent / "hyperparams" / "fasttd3.yml",
+    "gpu": Path(sb3_fasttd3.__file__).parent / "hyperparams" / "fasttd3_gpu.yml",
+}
 
 
 def machine_info() -> dict[str, Any]:
@@ -34,28 +37,29 @@ def machine_info() -> dict[str, Any]:
     }
 
 
-def hyperparams_file(algo: str) -> Path:
-    """FastTD3's tuned file, or the one the installed rl_zoo3 ships for SB3's algorithms."""
+def hyperparams_file(algo: str, variant: str = "cpu") -> Path:
+    """FastTD3's tuned file (``cpu``, or the paper-scale ``gpu`` one), or the one the installed rl_zoo3 ships for SB3's."""
     if algo == "fasttd3":
-        return FASTTD3_HYPERPARAMS
+        return FASTTD3_HYPERPARAMS[variant]
     import rl_zoo3
 
     return Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
 
 
-def load_hyperparams(algo: str, env_id: str) -> tuple[str, dict[str, Any]]:
+def load_hyperparams(algo: str, env_id: str, variant: str = "cpu") -> tuple[str, dict[str, Any]]:
     """
     The zoo-format entry for ``env_id`` (for MuJoCo ``-v5`` tasks the zoo may only have the
     ``-v4`` entry of the same task, which is then used).
 
     :return: The entry's name and its (unprocessed) hyperparameters
     """
-    with open(hyperparams_file(algo)) as file:
+    path = hyperparams_file(algo, variant)
+    with open(path) as file:
         entries = yaml.safe_load(file)
     for name in (env_id, env_id.replace("-v5", "-v4")):
         if name in entries:
             return name, dict(entries[name])
-    raise KeyError(f"No {algo} hyperparameters for {env_id} in {hyperparams_file(algo)}")
+    raise KeyError(f"No {algo} hyperparameters for {env_id} in {path}")
 
 
 def to_constructor_kwargs(hyperparams: dict[str, Any], action_dim: int) -> dict[str, Any]:

@@ -5,7 +5,7 @@ the envs with random actions (the simulator's ceiling) and of a full ``learn()``
 ``hyperparams/fasttd3.yml`` settings (rollout, storage and 2 gradient steps per vector step),
 measured after ``learning_starts``. Use it to pick ``n_envs`` and the VecEnv class for a machine.
 
-    python benchmarks/env_throughput.py --envs HalfCheetah-v5 Humanoid-v5 --n-envs 16 64 128
+    python benchmarks/env_throughput.py --envs HalfCheetah-v5 Humanoid-v5 envpool/Humanoid-v5 --n-envs 16 64 128
 """
 
 import argparse
@@ -22,11 +22,14 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import load_hyperparams, machine_info, to_constructor_kwargs
 
 from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.zoo import backend_task, make_backend_env
 
 VEC_ENVS = {"dummy": (DummyVecEnv, None), "subproc": (SubprocVecEnv, {"start_method": "fork"})}
 
 
 def make_env(env_id: str, n_envs: int, vec_env: str):
+    if backend_task(env_id) is not None:
+        return make_backend_env(env_id, n_envs, seed=0)  # one batched env: its own worker threads
     vec_env_cls, vec_env_kwargs = VEC_ENVS[vec_env]
     return make_vec_env(env_id, n_envs=n_envs, seed=0, vec_env_cls=vec_env_cls, vec_env_kwargs=vec_env_kwargs)
 
@@ -72,7 +75,8 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for env_id in args.envs:
         for n_envs in args.n_envs:
-            for vec_env in args.vec_envs:
+            # A prefixed id (envpool/...) is one batched env: no VecEnv class to compare
+            for vec_env in ["batched"] if backend_task(env_id) else args.vec_envs:
                 env = make_env(env_id, n_envs, vec_env)
                 raw = env_steps_per_second(env, args.seconds / 4)
                 learning = learn_transitions_per_second(env_id, env, args.seconds)

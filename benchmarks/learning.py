@@ -104,6 +104,7 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
+    parser.add_argument("--hyperparams-file", choices=["cpu", "gpu"], default="cpu", help="FastTD3's file")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override hyperparameters")
     parser.add_argument(
         "--out", type=Path, default=None, help="CSV path (default: benchmarks/results/<env>/<algo>_seed<seed>.csv)"
@@ -111,7 +112,7 @@ def main() -> None:
     args = parser.parse_args()
 
     th.set_num_threads(args.threads)
-    entry, hyperparams = load_hyperparams(args.algo, args.env)
+    entry, hyperparams = load_hyperparams(args.algo, args.env, args.hyperparams_file)
     hyperparams.update(parse_overrides(args.set))
     n_envs = int(hyperparams.get("n_envs", 1))
     timesteps = args.timesteps or int(float(hyperparams["n_timesteps"]))

@@ -47,8 +47,9 @@ CONFIGS = {
     # The paper's architecture with Humanoid-v5 sizes
     "paper-4096": Config("paper-4096", 348, 17, [512, 256, 128], [1024, 512, 256], 4096),
     "paper-32768": Config("paper-32768", 348, 17, [512, 256, 128], [1024, 512, 256], 32768),
-    # The CPU configuration of hyperparams/fasttd3.yml for HalfCheetah-v5
-    "cpu-halfcheetah": Config("cpu-halfcheetah", 17, 6, [256, 256], [512, 512, 256], 2048),
+    # The CPU configurations of hyperparams/fasttd3.yml for HalfCheetah-v5 and Humanoid-v5
+    "cpu-halfcheetah": Config("cpu-halfcheetah", 17, 6, [256, 256], [256, 256], 2048),
+    "cpu-humanoid": Config("cpu-humanoid", 348, 17, [256, 256], [512, 512, 256], 2048),
 }
 # mode: (amp, compile)
 MODES = {

@@ -12,13 +12,11 @@ import time
 from pathlib import Path
 
 import torch as th
-import yaml
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
-from torch import nn  # noqa: F401  (policy_kwargs strings may name activations)
 
-import sb3_fasttd3
 from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.zoo import tuned_hyperparameters
 
 
 def main() -> None:
@@ -33,19 +31,12 @@ def main() -> None:
     if args.threads is not None:
         th.set_num_threads(args.threads)
 
-    with open(Path(sb3_fasttd3.__file__).parent / "hyperparams" / "fasttd3.yml") as file:
-        hyperparams = dict(yaml.safe_load(file)[args.env])
-    n_envs = hyperparams.pop("n_envs", 1)
-    timesteps = args.timesteps or int(float(hyperparams.pop("n_timesteps")))
-    hyperparams.pop("n_timesteps", None)
-    policy = hyperparams.pop("policy", "MlpPolicy")
-    if isinstance(hyperparams.get("policy_kwargs"), str):
-        hyperparams["policy_kwargs"] = eval(hyperparams["policy_kwargs"])
-
-    env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed)
-    model = FastTD3(policy, env, seed=args.seed, device=args.device, verbose=1, **hyperparams)
+    entry = tuned_hyperparameters(args.env)
+    timesteps = args.timesteps or entry.n_timesteps
+    env = make_vec_env(args.env, n_envs=entry.n_envs, seed=args.seed)
+    model = FastTD3(entry.policy, env, seed=args.seed, device=args.device, verbose=1, **entry.kwargs)
     start = time.perf_counter()
-    model.learn(timesteps, log_interval=max(1, 4 * n_envs))
+    model.learn(timesteps, log_interval=4 * entry.n_envs)
     minutes = (time.perf_counter() - start) / 60
 
     mean, std = evaluate_policy(model, make_vec_env(args.env, n_envs=10, seed=args.seed + 1000), n_eval_episodes=10)

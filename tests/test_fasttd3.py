@@ -296,6 +296,12 @@ def test_logger_keys_and_progress_bar():
     assert all(np.isfinite(dump["train/critic_loss"]) for dump in writer.dumps if "train/critic_loss" in dump)
 
 
+def test_tensorboard_logging(tmp_path):
+    model = small_model(env=counter_env(n_envs=2, max_steps=5), learning_starts=0, tensorboard_log=str(tmp_path))
+    model.learn(40, log_interval=1, tb_log_name="fasttd3")
+    assert list(tmp_path.glob("fasttd3_1/events.out.tfevents.*"))
+
+
 def test_cosine_learning_rate_schedule():
     model = small_model(learning_starts=0, policy_kwargs=dict(net_arch=[16], learning_rate_end=3e-5))
     model.learn(200)

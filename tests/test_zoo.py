@@ -13,9 +13,10 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common.vec_env import has_tensor_step
-from sb3_fasttd3.zoo import HYPERPARAMS_FILE, backend_task, make_backend_env
+from sb3_fasttd3.zoo import HYPERPARAMS_FILE, backend_task, make_backend_env, tuned_hyperparameters
 from sb3_fasttd3.zoo.hyperparams_opt import sample_fasttd3_params
 
+REPOSITORY = Path(__file__).resolve().parent.parent
 HOOK_INSTALLED = any(
     (Path(path) / "sb3_fasttd3_zoo_hook.pth").exists() for path in [*site.getsitepackages(), site.getusersitepackages()]
 )
@@ -29,10 +30,12 @@ TINY = ["--env", "Pendulum-v1", "--eval-freq", "-1", "--seed", "0", "--num-threa
 
 
 def run(args: list[str], cwd: Path, disable_hook: bool = False) -> subprocess.CompletedProcess:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    # The package of this checkout (in CI, the installed one) with the installed .pth hook;
+    # SDL_VIDEODRIVER: Pendulum renders with pygame, without a screen
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "SDL_VIDEODRIVER": "dummy", "PYTHONPATH": str(REPOSITORY)}
     if disable_hook:
         env["SB3_FASTTD3_DISABLE_ZOO_HOOK"] = "1"
-    # cwd is a temporary folder: the installed package is what runs, as for a user
+    # cwd is a temporary folder, as for a user
     return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
 
 
@@ -43,7 +46,7 @@ def trained_model(log_folder: Path) -> Path:
 
 @pytest.mark.slow
 @needs_hook
-def test_literal_zoo_train_enjoy_and_continue(tmp_path):
+def test_literal_zoo_train_enjoy_record_video_and_continue(tmp_path):
     result = run(["-m", "rl_zoo3.train", "--algo", "fasttd3", *TINY, "-n", "320", "-f", "logs"], tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "sb3_fasttd3/hyperparams/fasttd3.yml" in result.stdout  # the shipped file, without -conf
@@ -56,6 +59,11 @@ def test_literal_zoo_train_enjoy_and_continue(tmp_path):
     )
     assert result.returncode == 0, result.stderr[-3000:]
     assert "Mean reward" in result.stdout
+
+    video_args = ["-m", "rl_zoo3.record_video", "--algo", "fasttd3", "--env", "Pendulum-v1", "-f", "logs", "-n", "100"]
+    result = run([*video_args, "-o", "videos"], tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert list((tmp_path / "videos").glob("*fasttd3-Pendulum-v1*.mp4"))
 
     # -i continues from the saved weights (the zoo restarts the timestep counter, as for SB3's algorithms)
     continue_args = ["-m", "rl_zoo3.train", "--algo", "fasttd3", *TINY, "-n", "320", "-f", "more", "-i", str(model_path)]
@@ -124,27 +132,19 @@ def test_sampled_hyperparameters_build_a_model(seed):
     assert model.batch_size >= 4
 
 
-def entry_kwargs(entry: dict) -> dict:
-    from torch import nn  # noqa: F401  (entries may name activations)
-
-    kwargs = {key: value for key, value in entry.items() if key not in ("n_timesteps", "n_envs", "policy")}
-    if isinstance(kwargs.get("policy_kwargs"), str):
-        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])
-    return kwargs
-
-
 def test_every_cpu_entry_builds_a_model():
     with open(HYPERPARAMS_FILE) as file:
-        entries = yaml.safe_load(file)
-    for env_id, entry in entries.items():
-        n_envs = entry.get("n_envs", 1)
+        env_ids = list(yaml.safe_load(file))
+    for env_id in env_ids:
+        entry = tuned_hyperparameters(env_id)
         if env_id.startswith("playground/"):
             # (JAX compilation takes minutes: checked in test_playground.py) the arguments alone
-            FastTD3(entry["policy"], None, **entry_kwargs(entry), _init_setup_model=False)
+            FastTD3(entry.policy, None, **entry.kwargs, _init_setup_model=False)
             continue
-        env = make_backend_env(env_id, n_envs, seed=0) if backend_task(env_id) else make_vec_env(env_id, n_envs=n_envs)
-        model = FastTD3(entry["policy"], env, **entry_kwargs(entry))
-        assert model.n_envs == n_envs, env_id
+        make = make_backend_env if backend_task(env_id) else (lambda env_id, n_envs, seed: make_vec_env(env_id, n_envs, seed))
+        env = make(env_id, entry.n_envs, seed=0)
+        model = FastTD3(entry.policy, env, **entry.kwargs)
+        assert model.n_envs == entry.n_envs, env_id
         env.close()
 
 
@@ -156,9 +156,12 @@ def test_gpu_entries_are_valid():
         "playground/G1JoystickFlatTerrain",
         "envpool/Humanoid-v5",
     } <= hyperparams.keys()
-    for env_id, entry in hyperparams.items():
-        assert entry["batch_size"] == 32768 and entry["n_envs"] >= 128, env_id
-        FastTD3(entry["policy"], None, **entry_kwargs(entry), _init_setup_model=False)
+    for env_id in hyperparams:
+        entry = tuned_hyperparameters(env_id, gpu=True)
+        assert entry.kwargs["batch_size"] == 32768 and entry.n_envs >= 128, env_id
+        FastTD3(entry.policy, None, **entry.kwargs, _init_setup_model=False)
+    with pytest.raises(KeyError, match="No FastTD3 hyperparameters for 'CartPole-v1'"):
+        tuned_hyperparameters("CartPole-v1")
 
 
 def test_prefixed_env_ids_make_batched_envs():

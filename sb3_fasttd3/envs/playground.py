@@ -170,19 +170,11 @@ class PlaygroundVecEnv(TensorVecEnv):
         )
 
 
-def make_playground_env(
-    env_name: str,
-    n_envs: int = 1024,
-    seed: int = 0,
-    device: th.device | str = "cpu",
-    config_overrides: dict[str, Any] | None = None,
-    episode_length: int | None = None,
-    domain_randomization: bool = True,
-) -> PlaygroundVecEnv:
+def make_playground_env(env_name: str, n_envs: int = 1024, seed: int = 0, **kwargs: Any) -> PlaygroundVecEnv:
     """
-    Make a batch of MuJoCo Playground envs as a VecEnv for FastTD3 (see :class:`PlaygroundVecEnv`).
+    Make a batch of MuJoCo Playground envs as a VecEnv for FastTD3 (the arguments of :class:`PlaygroundVecEnv`).
 
     :raises ImportError: If Playground (or JAX) is not installed, naming the extra to install
     :raises ValueError: For an unknown task, listing the close matches
     """
-    return PlaygroundVecEnv(env_name, n_envs, seed, device, config_overrides, episode_length, domain_randomization)
+    return PlaygroundVecEnv(env_name, n_envs, seed, **kwargs)

@@ -14,16 +14,49 @@ import importlib
 import inspect
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 ALGO_NAME = "fasttd3"
 #: The tuned hyperparameters, used when no ``-conf`` file is given
 HYPERPARAMS_FILE = Path(__file__).resolve().parent.parent / "hyperparams" / "fasttd3.yml"
+#: The paper-scale (GPU) entries, also ``-conf sb3_fasttd3.hyperparams.gpu``
+GPU_HYPERPARAMS_FILE = HYPERPARAMS_FILE.with_name("fasttd3_gpu.yml")
 #: Env-id prefix -> the function that makes a batched VecEnv of that backend
 BACKENDS = {
     "envpool": "sb3_fasttd3.envs.envpool:make_envpool_env",
     "playground": "sb3_fasttd3.envs.playground:make_playground_env",
 }
+
+
+class TunedEntry(NamedTuple):
+    """A shipped hyperparameter entry, ready to use: ``FastTD3(entry.policy, env, **entry.kwargs)``."""
+
+    policy: str
+    n_envs: int
+    n_timesteps: int
+    kwargs: dict[str, Any]
+
+
+def tuned_hyperparameters(env_id: str, gpu: bool = False) -> TunedEntry:
+    """
+    The entry of ``hyperparams/fasttd3.yml`` (or of ``fasttd3_gpu.yml``) for ``env_id``, with its
+    ``policy_kwargs`` string evaluated as RL Zoo does.
+
+    :raises KeyError: If the file has no entry for ``env_id``, listing the ones it has
+    """
+    import yaml
+    from torch import nn
+
+    path = GPU_HYPERPARAMS_FILE if gpu else HYPERPARAMS_FILE
+    with open(path) as file:
+        entries = yaml.safe_load(file)
+    if env_id not in entries:
+        raise KeyError(f"No FastTD3 hyperparameters for {env_id!r} in {path}; entries: {sorted(entries)}")
+    kwargs = dict(entries[env_id])
+    policy, n_envs, n_timesteps = kwargs.pop("policy"), kwargs.pop("n_envs", 1), int(float(kwargs.pop("n_timesteps")))
+    if isinstance(kwargs.get("policy_kwargs"), str):
+        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"], {"dict": dict, "nn": nn})
+    return TunedEntry(policy, n_envs, n_timesteps, kwargs)
 
 
 def backend_task(env_id: str) -> tuple[str, str] | None:
