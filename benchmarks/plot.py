@@ -54,7 +54,8 @@ def plot_task(task: str, runs: dict[str, list[dict[str, np.ndarray]]], out_folde
         for algo, seeds in sorted(runs.items()):
             grid = np.linspace(0, min(run[x][-1] for run in seeds), 200)
             curves = np.stack([np.interp(grid, run[x], run["eval_return_mean"]) for run in seeds])
-            line = axes.plot(grid, curves.mean(axis=0), label=f"{LABELS.get(algo, algo)} ({len(seeds)} seeds)")[0]
+            seed_count = f"{len(seeds)} seed" + ("s" if len(seeds) > 1 else "")
+            line = axes.plot(grid, curves.mean(axis=0), label=f"{LABELS.get(algo, algo)} ({seed_count})")[0]
             axes.fill_between(grid, curves.min(axis=0), curves.max(axis=0), color=line.get_color(), alpha=0.2)
         for threshold in THRESHOLDS.get(task, []):
             axes.axhline(threshold, color="grey", linewidth=0.5, linestyle=":")
@@ -68,23 +69,32 @@ def plot_task(task: str, runs: dict[str, list[dict[str, np.ndarray]]], out_folde
         plt.close(figure)
 
 
+def format_return(value: float) -> str:
+    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.2f}"
+
+
 def threshold_table(task: str, runs: dict[str, list[dict[str, np.ndarray]]]) -> str:
+    """Per algorithm: the wall-clock to each threshold, the best and final evaluations and the transitions (per seed)."""
     thresholds = THRESHOLDS.get(task, [])
-    lines = [
-        f"| {task} | seeds | " + " | ".join(f"time to {t} (s)" for t in thresholds) + " | final return | transitions |",
-        "|---|---|" + "---|" * len(thresholds) + "---|---|",
-    ]
+    header = [task, "seeds", *(f"time to {t} (s)" for t in thresholds), "best return (at s)", "final return", "transitions"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for algo, seeds in sorted(runs.items()):
-        cells = []
+        cells = [LABELS.get(algo, algo), str(len(seeds))]
         for threshold in thresholds:
             times = [first_time_reaching(run, threshold) for run in seeds]
             reached = [t for t in times if t is not None]
-            per_seed = ", ".join("not reached" if t is None else f"{t:.0f}" for t in times)
+            per_seed = "; ".join("not reached" if t is None else f"{t:.0f}" for t in times)
             mean = f"mean {np.mean(reached):.0f}" if len(reached) == len(times) else f"{len(reached)}/{len(times)} reached"
             cells.append(f"{mean} ({per_seed})")
-        finals = ", ".join(f"{run['eval_return_mean'][-1]:.0f}" for run in seeds)
-        transitions = ", ".join(f"{run['transitions'][-1]:,.0f}" for run in seeds)
-        lines.append(f"| {LABELS.get(algo, algo)} | {len(seeds)} | " + " | ".join(cells) + f" | {finals} | {transitions} |")
+        best = [int(np.argmax(run["eval_return_mean"])) for run in seeds]
+        cells.append(
+            "; ".join(
+                f"{format_return(run['eval_return_mean'][i])} ({run['wall_clock_s'][i]:.0f})" for run, i in zip(seeds, best)
+            )
+        )
+        cells.append("; ".join(format_return(run["eval_return_mean"][-1]) for run in seeds))
+        cells.append("; ".join(f"{run['transitions'][-1]:,.0f}" for run in seeds))
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -20,6 +20,8 @@ Pendulum-v1:
 
 # The MuJoCo v5 locomotion tasks: 32 envs, 2 gradient steps of 2048 samples per vector step
 # (128 gradient samples per transition, as SB3's TD3 spends 256), small bf16 networks.
+# HalfCheetah-v5, 2-core CPU: 5000 at 960 s / 720 s (seeds 0 / 1), 6392 at 1800 s (584k transitions)
+# and 7238 at 1680 s; SB3 TD3 (zoo) 5000 at 1560 s, SB3 SAC (zoo) 5014 at 1800 s.
 HalfCheetah-v5: &mujoco-cpu
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
@@ -29,21 +31,25 @@ HalfCheetah-v5: &mujoco-cpu
   v_max: 1250.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))"
 
+# 2-core CPU, seed 0, 600 s: best 424 (212k transitions): stuck near the balancing optimum, needs tuning
 Hopper-v5:
   <<: *mujoco-cpu
   v_min: -100.0
   v_max: 500.0
 
+# 2-core CPU, seed 0: 1583 at 600 s (190k transitions), still rising
 Walker2d-v5:
   <<: *mujoco-cpu
   v_min: -100.0
   v_max: 600.0
 
+# 2-core CPU, seed 0: 4316 at 600 s (149k transitions)
 Ant-v5:
   <<: *mujoco-cpu
   v_min: -250.0
   v_max: 800.0
 
+# 2-core CPU, seed 0: 1000 at 1680 s, 3000 at 2400 s, 5175 at 3240 s (391k transitions), 5168 at 3600 s
 Humanoid-v5:
   <<: *mujoco-cpu
   n_timesteps: !!float 3e6
@@ -51,18 +57,22 @@ Humanoid-v5:
   v_max: 1000.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
 
-# Rewards of order 100 per step: scaled by the running return std into the default support
+# Rewards of order 100 per step: scaled by the running return std into the default support.
+# 2-core CPU, seed 0, 600 s: best 63852 at 360 s, 28838 at 600 s (68k transitions): noisy, short run
 HumanoidStandup-v5:
   <<: *mujoco-cpu
   n_timesteps: !!float 3e6
   normalize_reward: true
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
 
-# EnvPool backend (pip install 'sb3-fasttd3[envpool]'): --env envpool/<task>
+# EnvPool backend (pip install 'sb3-fasttd3[envpool]'): --env envpool/<task>. The same MuJoCo models
+# and settings as the gymnasium entries above (not trained separately: on Humanoid at 16 envs learn() was no
+# faster with EnvPool than with DummyVecEnv, at 64-128 envs 1.1-1.2x; see benchmarks/README.md)
 envpool/HalfCheetah-v5:
   <<: *mujoco-cpu
 
-envpool/Humanoid-v5:
+envpool/# 2-core CPU, seed 0: 1000 at 1680 s, 3000 at 2400 s, 5175 at 3240 s (391k transitions), 5168 at 3600 s
+Humanoid-v5:
   <<: *mujoco-cpu
   n_timesteps: !!float 3e6
   v_min: -100.0
@@ -71,6 +81,8 @@ envpool/Humanoid-v5:
 
 # EnvPool's port of Playground's T1 humanoid: asymmetric state / privileged_state observations.
 # CPU-sized version of the paper's Playground settings (gamma 0.97, support +-10).
+# 2-core CPU, seed 0, 1500 s (365k transitions): best 2.48, final 0.53 (standing still with zero actions
+# gives about 0.5 before falling): not learned yet at this budget; the paper trains it on a GPU with 1024 envs
 envpool/T1JoystickFlatTerrain-v1: &playground-cpu
   n_timesteps: !!float 2e6
   policy: 'MultiInputPolicy'
@@ -81,11 +93,13 @@ envpool/T1JoystickFlatTerrain-v1: &playground-cpu
   v_max: 10.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
 
+# The T1 settings, not trained separately
 envpool/G1JoystickFlatTerrain-v1:
   <<: *playground-cpu
 
 # MuJoCo Playground backend (pip install 'sb3-fasttd3[playground]', JAX): --env playground/<task>.
 # dm_control-suite tasks run offline; on CPU use env_kwargs config_overrides={"impl": "jax"} (the default).
+# 2-core CPU, seed 0: 301 at 600 s (148k transitions, JAX's first JIT of about 45 s included), still rising
 playground/CheetahRun:
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
