@@ -71,8 +71,7 @@ HumanoidStandup-v5:
 envpool/HalfCheetah-v5:
   <<: *mujoco-cpu
 
-envpool/# 2-core CPU, seed 0: 1000 at 1680 s, 3000 at 2400 s, 5175 at 3240 s (391k transitions), 5168 at 3600 s
-Humanoid-v5:
+envpool/Humanoid-v5:
   <<: *mujoco-cpu
   n_timesteps: !!float 3e6
   v_min: -100.0
