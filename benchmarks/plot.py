@@ -27,7 +27,13 @@ THRESHOLDS = {
     "Walker2d-v5": [2000, 3000],
     "Pendulum-v1": [-400, -250, -200],
 }
-LABELS = {"fasttd3": "FastTD3", "td3": "SB3 TD3", "sac": "SB3 SAC", "tqc": "sb3-contrib TQC"}
+LABELS = {
+    "fasttd3": "FastTD3",
+    "fasttd3-2x2048": "FastTD3, 2 steps of 2048",
+    "td3": "SB3 TD3",
+    "sac": "SB3 SAC",
+    "tqc": "sb3-contrib TQC",
+}
 
 
 def read_runs(task_folder: Path) -> dict[str, list[dict[str, np.ndarray]]]:

@@ -18,8 +18,14 @@ lane1() {
 }
 
 lane2() {
-    run fasttd3 HalfCheetah-v5 0 1800
-    run fasttd3 HalfCheetah-v5 1 1800
+    run fasttd3 HalfCheetah-v5 0 600 60
+    run fasttd3 HalfCheetah-v5 1 540 60
+    run fasttd3 HalfCheetah-v5 2 540 60
+    # The previous HalfCheetah entry (2 gradient steps of 2048), results/HalfCheetah-v5/fasttd3-2x2048_seed*.csv
+    for seed in 0 1; do
+        python benchmarks/learning.py --algo fasttd3 --env HalfCheetah-v5 --seed $seed --budget-seconds 1800 --eval-every 120 \
+            --threads 1 --set gradient_steps=2 batch_size=2048 --out benchmarks/results/HalfCheetah-v5/fasttd3-2x2048_seed$seed.csv
+    done
     run fasttd3 envpool/T1JoystickFlatTerrain-v1 0 1500
     run fasttd3 Hopper-v5 0 600 60
     run fasttd3 Walker2d-v5 0 600 60

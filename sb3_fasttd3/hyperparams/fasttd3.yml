@@ -20,22 +20,26 @@ Pendulum-v1:
 
 # The MuJoCo v5 locomotion tasks: 32 envs, 2 gradient steps of 2048 samples per vector step
 # (128 gradient samples per transition, as SB3's TD3 spends 256), small bf16 networks.
-# HalfCheetah-v5, 2-core CPU: 5000 at 960 s / 720 s (seeds 0 / 1), 6392 at 1800 s (584k transitions)
-# and 7238 at 1680 s; SB3 TD3 (zoo) 5000 at 1560 s, SB3 SAC (zoo) 5014 at 1800 s.
-HalfCheetah-v5: &mujoco-cpu
+# 2-core CPU, seed 0, 600 s: best 424 (212k transitions): stuck near the balancing optimum, needs tuning
+Hopper-v5: &mujoco-cpu
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
   n_envs: 32
   batch_size: 2048
-  v_min: -250.0
-  v_max: 1250.0
-  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))"
-
-# 2-core CPU, seed 0, 600 s: best 424 (212k transitions): stuck near the balancing optimum, needs tuning
-Hopper-v5:
-  <<: *mujoco-cpu
   v_min: -100.0
   v_max: 500.0
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))"
+
+# The same samples per transition in 4 gradient steps of 1024 (twice the updates per transition).
+# 2-core CPU, seeds 0 / 1 / 2: 5000 at 480 s / 240 s / not reached (1736 at 540 s; 3000 at 180 / 180 s)
+# With 2 steps of 2048 (the other tasks' setting): 5000 at 960 s / 720 s (seeds 0 / 1), 6392 at 1800 s.
+# SB3 TD3 (zoo) 5000 at 1560 s, SB3 SAC (zoo) 5014 at 1800 s.
+HalfCheetah-v5:
+  <<: *mujoco-cpu
+  gradient_steps: 4
+  batch_size: 1024
+  v_min: -250.0
+  v_max: 1250.0
 
 # 2-core CPU, seed 0: 1583 at 600 s (190k transitions), still rising
 Walker2d-v5:
@@ -63,6 +67,8 @@ HumanoidStandup-v5:
   <<: *mujoco-cpu
   n_timesteps: !!float 3e6
   normalize_reward: true
+  v_min: -250.0
+  v_max: 1250.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
 
 # EnvPool backend (pip install 'sb3-fasttd3[envpool]'): --env envpool/<task>. The same MuJoCo models
@@ -70,6 +76,10 @@ HumanoidStandup-v5:
 # faster with EnvPool than with DummyVecEnv, at 64-128 envs 1.1-1.2x; see benchmarks/README.md)
 envpool/HalfCheetah-v5:
   <<: *mujoco-cpu
+  gradient_steps: 4
+  batch_size: 1024
+  v_min: -250.0
+  v_max: 1250.0
 
 envpool/Humanoid-v5:
   <<: *mujoco-cpu
