@@ -11,11 +11,9 @@ import yaml
 from stable_baselines3.common.noise import NormalActionNoise
 
 import sb3_fasttd3
+from sb3_fasttd3.zoo import GPU_HYPERPARAMS_FILE, HYPERPARAMS_FILE
 
-FASTTD3_HYPERPARAMS = {
-    "cpu": Path(sb3_fasttd3.__file__).parent / "hyperparams" / "fasttd3.yml",
-    "gpu": Path(sb3_fasttd3.__file__).parent / "hyperparams" / "fasttd3_gpu.yml",
-}
+FASTTD3_HYPERPARAMS = {"cpu": HYPERPARAMS_FILE, "gpu": GPU_HYPERPARAMS_FILE}
 
 
 def machine_info() -> dict[str, Any]:
