@@ -2,7 +2,8 @@
 
 A gradient step is a critic step, the actor step every ``policy_delay`` critic steps (counted
 as its share), and the Polyak update of the critic targets. For each configuration and mode
-(fp32 eager, bf16 eager, fp32 compiled, bf16 compiled) the table gives samples/s (batch size
+(fp32 eager, bf16 eager with and without the fused Linear+ReLU kernels, fp32 compiled,
+bf16 compiled) the table gives samples/s (batch size
 times gradient steps per second), the achieved matmul FLOP/s as a share of this machine's
 measured fp32 or bf16 matmul throughput (the roofline), the ratio to fp32 eager, and the
 first-call (compilation) time. SB3's ``TD3.train`` at its defaults is measured in the same run.
@@ -29,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import machine_info
 
 from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.common import acceleration
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer
 
 
@@ -51,9 +53,10 @@ CONFIGS = {
     "cpu-halfcheetah": Config("cpu-halfcheetah", 17, 6, [256, 256], [256, 256], 2048),
     "cpu-humanoid": Config("cpu-humanoid", 348, 17, [256, 256], [512, 512, 256], 2048),
 }
-# mode: (amp, compile)
+# mode: (amp, compile); "unfused": without the fused Linear+ReLU kernels of ``mlp_forward``
 MODES = {
     "fp32 eager": (False, False),
+    "bf16 eager, unfused": (True, False),
     "bf16 eager": (True, False),
     "fp32 compile": (False, True),
     "bf16 compile": (True, True),
@@ -172,6 +175,9 @@ def time_steps(train_step, device: th.device, min_seconds: float, min_steps: int
 
 
 def fasttd3_samples_per_second(config: Config, device: th.device, amp: bool, compile: bool, min_seconds: float):
+    # Dynamo's cache and recompile limit are per function: every model of this process recompiles the
+    # same losses, and past the limit dynamo would silently run them eagerly
+    th.compiler.reset()
     model = filled_model(config, device, amp, compile)
     start = time.perf_counter()
     model.train(gradient_steps=2, batch_size=config.batch_size)  # compiles, if compiling
@@ -226,6 +232,7 @@ def main() -> None:
         baseline = None
         for mode in args.modes:
             amp, compile = MODES[mode]
+            acceleration.FUSE_LINEAR_RELU = "unfused" not in mode
             samples, first_call = fasttd3_samples_per_second(config, device, amp, compile, args.min_seconds)
             baseline = baseline or (samples if mode == "fp32 eager" else None)
             ratio = f"{samples / baseline:.2f}x" if baseline else "-"

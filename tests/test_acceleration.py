@@ -5,10 +5,12 @@ import warnings
 import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.torch_layers import create_mlp
+from torch import nn
 
 from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common import acceleration
-from sb3_fasttd3.common.acceleration import CompiledFunction, cpu_has_bf16_matmul, resolve_amp
+from sb3_fasttd3.common.acceleration import CompiledFunction, cpu_has_bf16_matmul, mlp_forward, resolve_amp
 
 SMALL = dict(batch_size=128, num_atoms=21, v_min=-200.0, v_max=50.0, learning_starts=0, policy_kwargs=dict(net_arch=[64, 64]))
 
@@ -27,6 +29,30 @@ def test_amp_resolution():
         FastTD3("MlpPolicy", "NoSuchEnv-v0", amp="fp16")
     with pytest.raises(ValueError, match="compile must be a bool or one of"):
         FastTD3("MlpPolicy", "NoSuchEnv-v0", compile="fastest")
+
+
+@pytest.mark.skipif(not acceleration._has_fused_linear_relu(), reason="torch built without oneDNN")
+@pytest.mark.parametrize("squash_output", [False, True])
+def test_fused_linear_relu_matches_autocast(squash_output):
+    th.manual_seed(0)
+    layers = nn.Sequential(*create_mlp(13, 5, [64, 32], nn.ReLU, squash_output=squash_output))
+    x = th.randn(256, 13, requires_grad=True)
+    results = []
+    for fused in (False, True):
+        layers.zero_grad(set_to_none=True)
+        x.grad = None
+        with th.autocast("cpu", dtype=th.bfloat16):
+            assert acceleration._fuses_linear_relu(x)
+            output = mlp_forward(layers, x) if fused else layers(x)
+            with th.no_grad():
+                no_grad_output = mlp_forward(layers, x) if fused else layers(x)
+        output.float().square().sum().backward()
+        results.append([output.float(), no_grad_output.float(), x.grad, *(p.grad for p in layers.parameters())])
+    for reference, fused in zip(*results):
+        # The same oneDNN kernels, up to bf16 rounding of the fused bias
+        th.testing.assert_close(fused, reference, rtol=2e-2, atol=2e-2 * reference.abs().max().item())
+    # Outside autocast mlp_forward is exactly the module
+    assert th.equal(mlp_forward(layers, x), layers(x))
 
 
 def test_bf16_and_fp32_losses_agree():

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from typing import Any
 
 import torch as th
+from torch import nn
 
 #: Modes accepted by ``compile=`` (``True`` means ``"default"``)
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
@@ -108,3 +109,78 @@ class CompiledFunction:
         finally:
             timer.cancel()
             self.first_call_seconds = time.perf_counter() - start
+
+
+class _LinearReLU(th.autograd.Function):
+    """
+    ``relu(x @ weight.T + bias)`` as one oneDNN matmul with the bias and the ReLU fused into it
+    (the op inductor uses on CPU); the backward is the usual one.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+        output = th.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [], "")
+        ctx.save_for_backward(x, weight, output)
+        return output
+
+    @staticmethod
+    def backward(ctx: Any, grad_output: th.Tensor) -> tuple[th.Tensor | None, ...]:
+        x, weight, output = ctx.saved_tensors
+        grad = th.ops.aten.threshold_backward(grad_output, output, 0)
+        grad_x = grad @ weight if ctx.needs_input_grad[0] else None
+        grad_weight = grad.t() @ x if ctx.needs_input_grad[1] else None
+        grad_bias = grad.sum(dim=0) if ctx.needs_input_grad[2] else None
+        return grad_x, grad_weight, grad_bias
+
+
+#: Whether :func:`mlp_forward` fuses Linear+ReLU under bf16 autocast on CPU (set False to compare)
+FUSE_LINEAR_RELU = True
+
+
+@functools.cache
+def _has_fused_linear_relu() -> bool:
+    return th.backends.mkldnn.is_available() and hasattr(th.ops.mkldnn, "_linear_pointwise")
+
+
+def _fuses_linear_relu(x: th.Tensor) -> bool:
+    """Eager bf16 autocast on CPU, where oneDNN can fuse the bias and ReLU into the matmul."""
+    return (
+        FUSE_LINEAR_RELU
+        and x.device.type == "cpu"
+        and x.dim() == 2
+        and th.is_autocast_enabled("cpu")
+        and th.get_autocast_dtype("cpu") == th.bfloat16
+        and not th.compiler.is_compiling()
+        and _has_fused_linear_relu()
+    )
+
+
+def mlp_forward(layers: nn.Sequential, x: th.Tensor) -> th.Tensor:
+    """
+    ``layers(x)``, except under eager bf16 autocast on CPU, where every ``Linear`` followed by a
+    ``ReLU`` runs as one fused oneDNN kernel: the activations are written once instead of three
+    times (matmul, bias, ReLU), which is most of the non-matmul time of a gradient step on CPU.
+    The results and gradients are those of ``layers(x)`` under autocast (tested).
+
+    :param layers: An MLP such as SB3's ``create_mlp`` builds
+    :param x: Input, ``[batch, features]``
+    """
+    if not _fuses_linear_relu(x):
+        return layers(x)
+    modules = list(layers)
+    x = x.to(th.bfloat16)
+    i = 0
+    while i < len(modules):
+        module = modules[i]
+        next_module = modules[i + 1] if i + 1 < len(modules) else None
+        if isinstance(module, nn.Linear) and module.bias is not None and type(next_module) is nn.ReLU:
+            weight, bias = module.weight.to(th.bfloat16), module.bias.to(th.bfloat16)
+            if th.is_grad_enabled() and (x.requires_grad or weight.requires_grad or bias.requires_grad):
+                x = _LinearReLU.apply(x, weight, bias)
+            else:
+                x = th.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [], "")
+            i += 2
+        else:
+            x = module(x)
+            i += 1
+    return x

@@ -11,6 +11,7 @@ from stable_baselines3.common.torch_layers import create_mlp, get_actor_critic_a
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_fasttd3.common.acceleration import mlp_forward
 from sb3_fasttd3.common.distributional import expectation, make_support
 from sb3_fasttd3.common.normalization import RunningNormalizer
 
@@ -48,7 +49,7 @@ class Actor(nn.Module):
         nn.init.zeros_(output_layer.bias)
 
     def forward(self, obs: th.Tensor) -> th.Tensor:
-        return self.mu(obs)
+        return mlp_forward(self.mu, obs)
 
 
 class DistributionalCritic(nn.Module):
@@ -88,7 +89,7 @@ class DistributionalCritic(nn.Module):
         """:return: Logits in float32 (also under bf16 autocast), ``[n_critics, batch, num_atoms]``"""
         x = th.cat([obs, actions.to(obs.dtype)], dim=-1)
         # Softmax, projection and cross-entropy downstream stay in float32
-        return th.stack([q_network(x) for q_network in self.q_networks]).float()
+        return th.stack([mlp_forward(q_network, x) for q_network in self.q_networks]).float()
 
     def q_values(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """:return: Expected values of every twin, ``[n_critics, batch]``"""

@@ -18,44 +18,47 @@ Pendulum-v1:
   v_max: 0.0
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], qf=[256, 256]))"
 
-# The MuJoCo v5 locomotion tasks: 32 envs, 2 gradient steps of 2048 samples per vector step
+# The MuJoCo v5 locomotion tasks: 32 envs, 4 gradient steps of 1024 samples per vector step
 # (128 gradient samples per transition, as SB3's TD3 spends 256), small bf16 networks.
-# 2-core CPU, seed 0, 600 s: best 424 (212k transitions): stuck near the balancing optimum, needs tuning
+# 2-core CPU, 600 s: seed 0 2781 at 540 s (127k transitions); seed 1 stuck near the balancing
+# optimum (429 at 600 s). With 2 steps of 2048 (the previous setting): best 424 in 600 s (seed 0)
 Hopper-v5: &mujoco-cpu
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
   n_envs: 32
-  batch_size: 2048
+  gradient_steps: 4
+  batch_size: 1024
   v_min: -100.0
   v_max: 500.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))"
 
-# The same samples per transition in 4 gradient steps of 1024 (twice the updates per transition).
-# 2-core CPU, seeds 0 / 1 / 2: 5000 at 480 s / 240 s / not reached (1736 at 540 s; 3000 at 180 / 180 s)
-# With 2 steps of 2048 (the other tasks' setting): 5000 at 960 s / 720 s (seeds 0 / 1), 6392 at 1800 s.
-# SB3 TD3 (zoo) 5000 at 1560 s, SB3 SAC (zoo) 5014 at 1800 s.
+# 2-core CPU, seeds 0-4: 5000 at 480 / 240 / not reached (1736 at 540 s) / 480 / 540 s
+# With 2 steps of 2048 (the previous setting): 5000 at 960 s / 720 s (seeds 0 / 1), 6392 at 1800 s.
+# SB3 TD3 (zoo) 5000 at 1560 s / 1320 s (seeds 0 / 1), SB3 SAC (zoo) 5014 at 1800 s / 4333 at 1800 s.
 HalfCheetah-v5:
   <<: *mujoco-cpu
-  gradient_steps: 4
-  batch_size: 1024
   v_min: -250.0
   v_max: 1250.0
 
-# 2-core CPU, seed 0: 1583 at 600 s (190k transitions), still rising
+# 2-core CPU, 600 s: seed 0 3048 (126k transitions); seed 1 stuck at about 450.
+# With 2 steps of 2048: 1583 at 600 s (seed 0)
 Walker2d-v5:
   <<: *mujoco-cpu
   v_min: -100.0
   v_max: 600.0
 
-# 2-core CPU, seed 0: 4316 at 600 s (149k transitions)
+# 2-core CPU, seed 0: 4607 at 600 s (106k transitions); with 2 steps of 2048: 4316
 Ant-v5:
   <<: *mujoco-cpu
   v_min: -250.0
   v_max: 800.0
 
-# 2-core CPU, seed 0: 1000 at 1680 s, 3000 at 2400 s, 5175 at 3240 s (391k transitions), 5168 at 3600 s
+# 2 steps of 2048 (4 steps of 1024 not tried on Humanoid). 2-core CPU, seeds 0 / 1: 1000 at 1680 / 1680 s,
+# 3000 at 2400 / 2040 s, 5000 at 3240 / 2520 s (391k / 259k transitions), 5168 / 5319 at 3600 s
 Humanoid-v5:
   <<: *mujoco-cpu
+  gradient_steps: 2
+  batch_size: 2048
   n_timesteps: !!float 3e6
   v_min: -100.0
   v_max: 1000.0
@@ -65,6 +68,8 @@ Humanoid-v5:
 # 2-core CPU, seed 0, 600 s: best 63852 at 360 s, 28838 at 600 s (68k transitions): noisy, short run
 HumanoidStandup-v5:
   <<: *mujoco-cpu
+  gradient_steps: 2
+  batch_size: 2048
   n_timesteps: !!float 3e6
   normalize_reward: true
   v_min: -250.0
@@ -76,13 +81,13 @@ HumanoidStandup-v5:
 # faster with EnvPool than with DummyVecEnv, at 64-128 envs 1.1-1.2x; see benchmarks/README.md)
 envpool/HalfCheetah-v5:
   <<: *mujoco-cpu
-  gradient_steps: 4
-  batch_size: 1024
   v_min: -250.0
   v_max: 1250.0
 
 envpool/Humanoid-v5:
   <<: *mujoco-cpu
+  gradient_steps: 2
+  batch_size: 2048
   n_timesteps: !!float 3e6
   v_min: -100.0
   v_max: 1000.0
