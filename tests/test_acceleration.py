@@ -140,3 +140,25 @@ def test_compiled_training_matches_eager_losses():
     # The target noise RNG differs between inductor and eager; target_policy_noise is tiny (0.001)
     assert compiled_loss.item() == pytest.approx(eager_loss.item(), rel=1e-3)
     assert model._actor_loss_fn(data).item() == pytest.approx(model._actor_loss(data).item(), rel=1e-4, abs=1e-4)
+
+
+@pytest.mark.slow
+def test_every_model_compiles_its_own_graphs(monkeypatch):
+    # Dynamo keeps compiled code and its recompile budget per code object, and runs a function eagerly,
+    # silently, once the budget is spent: models of different shapes in one process (e.g. -optimize trials)
+    # would spend it for each other. Each model compiles its own copy of the functions instead.
+    graphs = []
+
+    def counting_backend(graph_module, example_inputs):
+        graphs.append(graph_module)
+        return graph_module.forward
+
+    real_compile = th.compile
+    monkeypatch.setattr(
+        acceleration.th, "compile", lambda function, mode=None: real_compile(function, backend=counting_backend)
+    )
+    for i in range(th._dynamo.config.recompile_limit + 2):
+        before = len(graphs)
+        model = trained_model(compile=True, batch_size=64 + 8 * i)
+        assert model._critic_loss_fn.is_compiled
+        assert len(graphs) > before, f"model {i} ran its functions without compiling them"

@@ -4,6 +4,7 @@ import contextlib
 import functools
 import threading
 import time
+import types
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -60,6 +61,24 @@ def autocast(device: th.device, enabled: bool) -> contextlib.AbstractContextMana
     return th.autocast(device_type=device.type, dtype=th.bfloat16)
 
 
+def _with_own_code(function: Callable) -> Callable:
+    """
+    ``function`` (a function or bound method) with a code object of its own. Dynamo keeps compiled
+    code, and the recompile budget past which it silently runs a function eagerly, per code object:
+    without a copy, all FastTD3 models of a process would share one budget for their losses.
+    """
+    if isinstance(function, types.MethodType):
+        return types.MethodType(_with_own_code(function.__func__), function.__self__)
+    if not isinstance(function, types.FunctionType):
+        return function
+    copy = types.FunctionType(
+        function.__code__.replace(), function.__globals__, function.__name__, function.__defaults__, function.__closure__
+    )
+    copy.__kwdefaults__ = function.__kwdefaults__
+    copy.__qualname__ = function.__qualname__
+    return copy
+
+
 class CompiledFunction:
     """
     A function run through ``torch.compile``, which can be switched back to eager execution.
@@ -80,7 +99,7 @@ class CompiledFunction:
         self.name = name
         self.slow_compile_warning_s = slow_compile_warning_s
         self.first_call_seconds: float | None = None
-        self._compiled = None if mode is None else th.compile(function, mode=mode)
+        self._compiled = None if mode is None else th.compile(_with_own_code(function), mode=mode)
 
     @property
     def is_compiled(self) -> bool:
