@@ -193,11 +193,8 @@ def mlp_forward(layers: nn.Sequential, x: th.Tensor) -> th.Tensor:
         module = modules[i]
         next_module = modules[i + 1] if i + 1 < len(modules) else None
         if isinstance(module, nn.Linear) and module.bias is not None and type(next_module) is nn.ReLU:
-            weight, bias = module.weight.to(th.bfloat16), module.bias.to(th.bfloat16)
-            if th.is_grad_enabled() and (x.requires_grad or weight.requires_grad or bias.requires_grad):
-                x = _LinearReLU.apply(x, weight, bias)
-            else:
-                x = th.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [], "")
+            # Without grad, the autograd function records nothing and only runs the fused kernel
+            x = _LinearReLU.apply(x, module.weight.to(th.bfloat16), module.bias.to(th.bfloat16))
             i += 2
         else:
             x = module(x)
