@@ -175,9 +175,6 @@ def time_steps(train_step, device: th.device, min_seconds: float, min_steps: int
 
 
 def fasttd3_samples_per_second(config: Config, device: th.device, amp: bool, compile: bool, min_seconds: float):
-    # Dynamo's cache and recompile limit are per function: every model of this process recompiles the
-    # same losses, and past the limit dynamo would silently run them eagerly
-    th.compiler.reset()
     model = filled_model(config, device, amp, compile)
     start = time.perf_counter()
     model.train(gradient_steps=2, batch_size=config.batch_size)  # compiles, if compiling
