@@ -3,7 +3,8 @@
 For every task folder in ``benchmarks/results/`` this writes ``<task>_wallclock.png`` and
 ``<task>_transitions.png`` (evaluation return against training wall-clock and against
 transitions; mean over seeds with the min-max band) and prints a markdown table of the training
-wall-clock each algorithm needed to reach the task's return thresholds (per seed, and the mean).
+wall-clock each algorithm needed to reach the task's return thresholds (per seed, the mean, and from
+3 seeds the median).
 
     python benchmarks/plot.py
     python benchmarks/plot.py --results benchmarks/results --tasks HalfCheetah-v5
@@ -81,7 +82,10 @@ def format_return(value: float) -> str:
 
 
 def threshold_table(task: str, runs: dict[str, list[dict[str, np.ndarray]]]) -> str:
-    """Per algorithm: the wall-clock to each threshold, the best and final evaluations and the transitions (per seed)."""
+    """
+    Per algorithm: the wall-clock to each threshold (per seed, their mean or how many reached it, and
+    from 3 seeds the median), the best and final evaluations and the transitions (per seed).
+    """
     thresholds = THRESHOLDS.get(task, [])
     header = [task, "seeds", *(f"time to {t} (s)" for t in thresholds), "best return (at s)", "final return", "transitions"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -91,8 +95,12 @@ def threshold_table(task: str, runs: dict[str, list[dict[str, np.ndarray]]]) -> 
             times = [first_time_reaching(run, threshold) for run in seeds]
             reached = [t for t in times if t is not None]
             per_seed = "; ".join("not reached" if t is None else f"{t:.0f}" for t in times)
-            mean = f"mean {np.mean(reached):.0f}" if len(reached) == len(times) else f"{len(reached)}/{len(times)} reached"
-            cells.append(f"{mean} ({per_seed})")
+            summary = f"mean {np.mean(reached):.0f}" if len(reached) == len(times) else f"{len(reached)}/{len(times)} reached"
+            if len(times) >= 3:
+                # A seed that never reached the threshold counts as the slowest
+                median = np.median([np.inf if t is None else t for t in times])
+                summary += ", median " + ("not reached" if np.isinf(median) else f"{median:.0f}")
+            cells.append(f"{summary} ({per_seed})")
         best = [int(np.argmax(run["eval_return_mean"])) for run in seeds]
         cells.append(
             "; ".join(

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The learning runs of benchmarks/README.md: two lanes side by side, one torch thread each
 # (a 2-core machine: one core per run), results in benchmarks/results/<task>/.
-#   bash benchmarks/run_learning.sh            # everything (about 5 hours on 2 cores)
+#   bash benchmarks/run_learning.sh            # everything (about 6 hours on 2 cores)
 #   bash benchmarks/run_learning.sh lane1      # one lane
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,6 +16,11 @@ previous() {  # env seed budget-seconds eval-every: FastTD3 with 2 gradient step
         --set gradient_steps=2 batch_size=2048 --out "benchmarks/results/$1/fasttd3-2x2048_seed$2.csv"
 }
 
+few_envs() {  # env seed budget-seconds: FastTD3 with 8 envs and 2 gradient steps of 512 (tried, not adopted)
+    python benchmarks/learning.py --algo fasttd3 --env "$1" --seed "$2" --budget-seconds "$3" --eval-every 60 --threads 1 \
+        --set n_envs=8 gradient_steps=2 batch_size=512 --out "benchmarks/results/$1/fasttd3-8envs-2x512_seed$2.csv"
+}
+
 lane1() {
     run td3 HalfCheetah-v5 0 3600
     run td3 HalfCheetah-v5 1 2400
@@ -23,6 +28,9 @@ lane1() {
     run sac HalfCheetah-v5 1 1800
     run fasttd3 Humanoid-v5 0 3600
     run fasttd3 Humanoid-v5 1 3600
+    for seed in 0 1 2; do few_envs HalfCheetah-v5 $seed 540; done
+    for task in Hopper-v5 Walker2d-v5; do few_envs $task 0 600; done
+    run td3 Hopper-v5 0 1800
 }
 
 lane2() {
@@ -42,6 +50,9 @@ lane2() {
     run fasttd3 HumanoidStandup-v5 0 600 60
     # JAX on one core (it still took about 1.2 cores)
     XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1" run fasttd3 playground/CheetahRun 0 600 60
+    for seed in 3 4; do few_envs HalfCheetah-v5 $seed 540; done
+    for task in Hopper-v5 Walker2d-v5; do few_envs $task 1 600; done
+    run td3 Walker2d-v5 0 1800
 }
 
 case "${1:-all}" in

@@ -6,7 +6,9 @@ as its share), and the Polyak update of the critic targets. For each configurati
 bf16 compiled) the table gives samples/s (batch size
 times gradient steps per second), the achieved matmul FLOP/s as a share of this machine's
 measured fp32 or bf16 matmul throughput (the roofline), the ratio to fp32 eager, and the
-first-call (compilation) time. SB3's ``TD3.train`` at its defaults is measured in the same run.
+first-call (compilation) time. The modes of a configuration are timed in interleaved rounds (best
+window each), so the ratios between them hold on a shared machine whose speed drifts. SB3's
+``TD3.train`` at its defaults is measured in the same run.
 
     python benchmarks/update_throughput.py --threads 1
     python benchmarks/update_throughput.py --device cuda --configs paper-4096 paper-32768
@@ -16,6 +18,7 @@ import argparse
 import sys
 import time
 from dataclasses import dataclass
+from functools import partial
 from itertools import pairwise
 from pathlib import Path
 
@@ -50,7 +53,7 @@ CONFIGS = {
     "paper-4096": Config("paper-4096", 348, 17, [512, 256, 128], [1024, 512, 256], 4096),
     "paper-32768": Config("paper-32768", 348, 17, [512, 256, 128], [1024, 512, 256], 32768),
     # The CPU configurations of hyperparams/fasttd3.yml for HalfCheetah-v5 and Humanoid-v5
-    "cpu-halfcheetah": Config("cpu-halfcheetah", 17, 6, [256, 256], [256, 256], 2048),
+    "cpu-halfcheetah": Config("cpu-halfcheetah", 17, 6, [256, 256], [256, 256], 1024),
     "cpu-humanoid": Config("cpu-humanoid", 348, 17, [256, 256], [512, 512, 256], 2048),
 }
 # mode: (amp, compile); "unfused": without the fused Linear+ReLU kernels of ``mlp_forward``
@@ -174,17 +177,35 @@ def time_steps(train_step, device: th.device, min_seconds: float, min_steps: int
     return best
 
 
-def fasttd3_samples_per_second(config: Config, device: th.device, amp: bool, compile: bool, min_seconds: float):
-    model = filled_model(config, device, amp, compile)
-    start = time.perf_counter()
-    model.train(gradient_steps=2, batch_size=config.batch_size)  # compiles, if compiling
-    synchronize(device)
-    first_call = time.perf_counter() - start
-    model.train(gradient_steps=2, batch_size=config.batch_size)
-    seconds = time_steps(lambda: model.train(gradient_steps=2, batch_size=config.batch_size), device, min_seconds, 4)
-    if compile and not model._critic_loss_fn.is_compiled:
-        print(f"  ({config.name}: compilation failed, measured eagerly)")
-    return config.batch_size / seconds, first_call
+def fasttd3_samples_per_second(
+    config: Config, device: th.device, modes: list[str], min_seconds: float, rounds: int = 3
+) -> dict[str, tuple[float, float]]:
+    """
+    :return: For each mode, samples/s and the first call's seconds (compilation included). The
+        modes are timed in ``rounds`` interleaved rounds, each mode's best window counting: a slow
+        spell of the shared machine then hits every mode instead of the one it happens to overlap.
+    """
+    models, first_calls = {}, {}
+    for mode in modes:
+        amp, compile = MODES[mode]
+        acceleration.FUSE_LINEAR_RELU = "unfused" not in mode
+        model = filled_model(config, device, amp, compile)
+        start = time.perf_counter()
+        model.train(gradient_steps=2, batch_size=config.batch_size)  # compiles, if compiling
+        synchronize(device)
+        first_calls[mode] = time.perf_counter() - start
+        model.train(gradient_steps=2, batch_size=config.batch_size)
+        if compile and not model._critic_loss_fn.is_compiled:
+            print(f"  ({config.name}: compilation failed, measured eagerly)")
+        models[mode] = model
+    seconds = dict.fromkeys(modes, float("inf"))
+    for _ in range(rounds):
+        for mode, model in models.items():
+            acceleration.FUSE_LINEAR_RELU = "unfused" not in mode
+            step = partial(model.train, gradient_steps=2, batch_size=config.batch_size)
+            seconds[mode] = min(seconds[mode], time_steps(step, device, min_seconds / rounds, 4, windows=1))
+    acceleration.FUSE_LINEAR_RELU = True
+    return {mode: (config.batch_size / seconds[mode], first_calls[mode]) for mode in modes}
 
 
 def td3_samples_per_second(device: th.device, obs_dim: int, action_dim: int, min_seconds: float) -> tuple[float, int]:
@@ -209,7 +230,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--configs", nargs="*", default=list(CONFIGS), choices=list(CONFIGS))
     parser.add_argument("--modes", nargs="*", default=list(MODES), choices=list(MODES))
-    parser.add_argument("--min-seconds", type=float, default=6.0, help="timing duration per cell")
+    parser.add_argument(
+        "--min-seconds", type=float, default=9.0, help="timing seconds per cell, split over the interleaved rounds"
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     device = th.device(args.device)
@@ -226,12 +249,10 @@ def main() -> None:
     for name in args.configs:
         config = CONFIGS[name]
         flops = gradient_step_flops(config)
-        baseline = None
-        for mode in args.modes:
-            amp, compile = MODES[mode]
-            acceleration.FUSE_LINEAR_RELU = "unfused" not in mode
-            samples, first_call = fasttd3_samples_per_second(config, device, amp, compile, args.min_seconds)
-            baseline = baseline or (samples if mode == "fp32 eager" else None)
+        measured = fasttd3_samples_per_second(config, device, args.modes, args.min_seconds)
+        baseline = measured["fp32 eager"][0] if "fp32 eager" in measured else None
+        for mode, (samples, first_call) in measured.items():
+            amp = MODES[mode][0]
             ratio = f"{samples / baseline:.2f}x" if baseline else "-"
             achieved = samples * flops
             print(

@@ -21,7 +21,8 @@ Pendulum-v1:
 # The MuJoCo v5 locomotion tasks: 32 envs, 4 gradient steps of 1024 samples per vector step
 # (128 gradient samples per transition, as SB3's TD3 spends 256), small bf16 networks.
 # 2-core CPU, 600 s: seed 0 2781 at 540 s (127k transitions); seed 1 stuck near the balancing
-# optimum (429 at 600 s). With 2 steps of 2048 (the previous setting): best 424 in 600 s (seed 0)
+# optimum (429 at 600 s). With 2 steps of 2048 (the previous setting): best 424 in 600 s (seed 0);
+# with 8 envs and 2 steps of 512: 1032 / 2572 (seeds 0 / 1). SB3 TD3 (zoo): best 361 in 1800 s
 Hopper-v5: &mujoco-cpu
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
@@ -34,6 +35,7 @@ Hopper-v5: &mujoco-cpu
 
 # 2-core CPU, seeds 0-4: 5000 at 480 / 240 / not reached (1736 at 540 s) / 480 / 540 s
 # With 2 steps of 2048 (the previous setting): 5000 at 960 s / 720 s (seeds 0 / 1), 6392 at 1800 s.
+# With 8 envs and 2 steps of 512, seeds 0-4: 5000 at 480 / not reached (4660) / 540 / 420 / 540 s.
 # SB3 TD3 (zoo) 5000 at 1560 s / 1320 s (seeds 0 / 1), SB3 SAC (zoo) 5014 at 1800 s / 4333 at 1800 s.
 HalfCheetah-v5:
   <<: *mujoco-cpu
@@ -41,7 +43,8 @@ HalfCheetah-v5:
   v_max: 1250.0
 
 # 2-core CPU, 600 s: seed 0 3048 (126k transitions); seed 1 stuck at about 450.
-# With 2 steps of 2048: 1583 at 600 s (seed 0)
+# With 2 steps of 2048: 1583 at 600 s (seed 0); with 8 envs and 2 steps of 512: 1076 / 2242 (seeds 0 / 1).
+# SB3 TD3 (zoo): best 1246 in 1800 s
 Walker2d-v5:
   <<: *mujoco-cpu
   v_min: -100.0

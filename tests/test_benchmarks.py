@@ -1,0 +1,82 @@
+"""
+The benchmark tools: ``plot.py``'s threshold tables against values worked out by hand, and a
+tiny run of ``update_throughput.py``.
+"""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch as th
+
+from sb3_fasttd3.common import acceleration
+
+BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
+
+
+def load_benchmark(name: str):
+    sys.path.insert(0, str(BENCHMARKS))  # the benchmarks import their shared helpers
+    try:
+        spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    return module
+
+
+plot = load_benchmark("plot")
+
+
+def run(returns: list[float]) -> dict[str, np.ndarray]:
+    """A run evaluated every 60 s, 1000 transitions per 60 s."""
+    seconds = 60.0 * np.arange(len(returns))
+    return {
+        "wall_clock_s": seconds,
+        "transitions": seconds / 60 * 1000,
+        "gradient_steps": seconds,
+        "eval_return_mean": np.array(returns, dtype=float),
+        "eval_return_std": np.zeros(len(returns)),
+    }
+
+
+def table_row(runs: list[dict[str, np.ndarray]]) -> list[str]:
+    table = plot.threshold_table("Hopper-v5", {"fasttd3": runs})  # thresholds 2000, 3000
+    return [cell.strip() for cell in table.splitlines()[2].strip("|").split("|")]
+
+
+def test_first_time_reaching():
+    returns = run([0, 1500, 2500, 1800, 3200])
+    assert plot.first_time_reaching(returns, 2000) == 120.0
+    assert plot.first_time_reaching(returns, 3000) == 240.0
+    assert plot.first_time_reaching(returns, 2000, x="transitions") == 2000.0
+    assert plot.first_time_reaching(returns, 4000) is None
+
+
+def test_threshold_table_two_seeds_mean():
+    row = table_row([run([0, 2100, 3100]), run([0, 0, 2500])])
+    assert row[:4] == ["FastTD3", "2", "mean 90 (60; 120)", "1/2 reached (120; not reached)"]
+    assert row[4:] == ["3100 (120); 2500 (120)", "3100; 2500", "2,000; 2,000"]
+
+
+def test_threshold_table_median_counts_misses_as_slowest():
+    # Times to 2000: 60, not reached, 180, 120, not reached: sorted 60, 120, 180, inf, inf
+    seeds = [run([0, 2000]), run([0, 100]), run([0, 0, 0, 2001]), run([0, 0, 2500]), run([0, 1999])]
+    row = table_row(seeds)
+    assert row[2] == "3/5 reached, median 180 (60; not reached; 180; 120; not reached)"
+    assert row[3] == "0/5 reached, median not reached (not reached; not reached; not reached; not reached; not reached)"
+    # With four seeds the median is the mean of the middle two; one of them a miss makes it a miss
+    assert table_row(seeds[:4])[2] == "3/4 reached, median 150 (60; not reached; 180; 120)"
+    assert table_row(seeds[1:])[2] == "2/4 reached, median not reached (not reached; 180; 120; not reached)"
+
+
+def test_update_throughput_times_every_mode_interleaved():
+    update_throughput = load_benchmark("update_throughput")
+    config = update_throughput.Config("tiny", 3, 1, [8], [8], batch_size=16, num_atoms=11)
+    modes = ["fp32 eager", "bf16 eager", "bf16 eager, unfused"]
+    measured = update_throughput.fasttd3_samples_per_second(config, th.device("cpu"), modes, min_seconds=0.3, rounds=2)
+    assert list(measured) == modes
+    assert all(samples > 0 and first_call > 0 for samples, first_call in measured.values())
+    # The unfused mode switches the fused kernels off only while it is timed
+    assert acceleration.FUSE_LINEAR_RELU is True
