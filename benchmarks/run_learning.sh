@@ -11,15 +11,17 @@ run() {  # algo env seed budget-seconds [eval-every]
     python benchmarks/learning.py --algo "$1" --env "$2" --seed "$3" --budget-seconds "$4" --eval-every "${5:-120}" --threads 1
 }
 
-previous() {  # env seed budget-seconds eval-every: FastTD3 with 2 gradient steps of 2048
-    python benchmarks/learning.py --algo fasttd3 --env "$1" --seed "$2" --budget-seconds "$3" --eval-every "$4" --threads 1 \
-        --set gradient_steps=2 batch_size=2048 --out "benchmarks/results/$1/fasttd3-2x2048_seed$2.csv"
+variant() {  # label env seed budget-seconds eval-every key=value...: FastTD3 with other settings, as fasttd3-<label>
+    local label=$1 env=$2 seed=$3 budget=$4 every=$5
+    shift 5
+    python benchmarks/learning.py --algo fasttd3 --env "$env" --seed "$seed" --budget-seconds "$budget" --eval-every "$every" \
+        --threads 1 --set "$@" --out "benchmarks/results/$env/fasttd3-${label}_seed$seed.csv"
 }
 
-few_envs() {  # env seed budget-seconds: FastTD3 with 8 envs and 2 gradient steps of 512 (tried, not adopted)
-    python benchmarks/learning.py --algo fasttd3 --env "$1" --seed "$2" --budget-seconds "$3" --eval-every 60 --threads 1 \
-        --set n_envs=8 gradient_steps=2 batch_size=512 --out "benchmarks/results/$1/fasttd3-8envs-2x512_seed$2.csv"
-}
+# env seed budget-seconds eval-every: the previous MuJoCo setting, 2 gradient steps of 2048
+previous() { variant 2x2048 "$1" "$2" "$3" "$4" gradient_steps=2 batch_size=2048; }
+# env seed budget-seconds: 8 envs with 2 gradient steps of 512 (tried, not adopted)
+few_envs() { variant 8envs-2x512 "$1" "$2" "$3" 60 n_envs=8 gradient_steps=2 batch_size=512; }
 
 lane1() {
     run td3 HalfCheetah-v5 0 3600

@@ -56,13 +56,13 @@ CONFIGS = {
     "cpu-halfcheetah": Config("cpu-halfcheetah", 17, 6, [256, 256], [256, 256], 1024),
     "cpu-humanoid": Config("cpu-humanoid", 348, 17, [256, 256], [512, 512, 256], 2048),
 }
-# mode: (amp, compile); "unfused": without the fused Linear+ReLU kernels of ``mlp_forward``
+# mode: (amp, compile, fused): fused is whether ``mlp_forward`` may use its fused Linear+ReLU kernels
 MODES = {
-    "fp32 eager": (False, False),
-    "bf16 eager, unfused": (True, False),
-    "bf16 eager": (True, False),
-    "fp32 compile": (False, True),
-    "bf16 compile": (True, True),
+    "fp32 eager": (False, False, True),
+    "bf16 eager, unfused": (True, False, False),
+    "bf16 eager": (True, False, True),
+    "fp32 compile": (False, True, True),
+    "bf16 compile": (True, True, True),
 }
 
 
@@ -186,25 +186,26 @@ def fasttd3_samples_per_second(
         spell of the shared machine then hits every mode instead of the one it happens to overlap.
     """
     models, first_calls = {}, {}
-    for mode in modes:
-        amp, compile = MODES[mode]
-        acceleration.FUSE_LINEAR_RELU = "unfused" not in mode
-        model = filled_model(config, device, amp, compile)
-        start = time.perf_counter()
-        model.train(gradient_steps=2, batch_size=config.batch_size)  # compiles, if compiling
-        synchronize(device)
-        first_calls[mode] = time.perf_counter() - start
-        model.train(gradient_steps=2, batch_size=config.batch_size)
-        if compile and not model._critic_loss_fn.is_compiled:
-            print(f"  ({config.name}: compilation failed, measured eagerly)")
-        models[mode] = model
     seconds = dict.fromkeys(modes, float("inf"))
-    for _ in range(rounds):
-        for mode, model in models.items():
-            acceleration.FUSE_LINEAR_RELU = "unfused" not in mode
-            step = partial(model.train, gradient_steps=2, batch_size=config.batch_size)
-            seconds[mode] = min(seconds[mode], time_steps(step, device, min_seconds / rounds, 4, windows=1))
-    acceleration.FUSE_LINEAR_RELU = True
+    try:
+        for mode in modes:
+            amp, compile, acceleration.FUSE_LINEAR_RELU = MODES[mode]
+            model = filled_model(config, device, amp, compile)
+            start = time.perf_counter()
+            model.train(gradient_steps=2, batch_size=config.batch_size)  # compiles, if compiling
+            synchronize(device)
+            first_calls[mode] = time.perf_counter() - start
+            model.train(gradient_steps=2, batch_size=config.batch_size)
+            if compile and not model._critic_loss_fn.is_compiled:
+                print(f"  ({config.name}: compilation failed, measured eagerly)")
+            models[mode] = model
+        for _ in range(rounds):
+            for mode, model in models.items():
+                acceleration.FUSE_LINEAR_RELU = MODES[mode][2]
+                step = partial(model.train, gradient_steps=2, batch_size=config.batch_size)
+                seconds[mode] = min(seconds[mode], time_steps(step, device, min_seconds / rounds, 4, windows=1))
+    finally:
+        acceleration.FUSE_LINEAR_RELU = True
     return {mode: (config.batch_size / seconds[mode], first_calls[mode]) for mode in modes}
 
 
