@@ -2,12 +2,13 @@
 
 A gradient step is a critic step, the actor step every ``policy_delay`` critic steps (counted
 as its share), and the Polyak update of the critic targets. For each configuration and mode
-(fp32 eager, bf16 eager with and without the fused Linear+ReLU kernels, fp32 compiled,
+(fp32 and bf16 eager, each with and without the fused Linear+ReLU kernels, fp32 compiled,
 bf16 compiled) the table gives samples/s (batch size
 times gradient steps per second), the achieved matmul FLOP/s as a share of this machine's
 measured fp32 or bf16 matmul throughput (the roofline), the ratio to fp32 eager, and the
-first-call (compilation) time. The modes of a configuration are timed in interleaved rounds (best
-window each), so the ratios between them hold on a shared machine whose speed drifts. SB3's
+first-call (compilation) time. The modes of a configuration and the roofline are measured in
+interleaved rounds (best window each), so the ratios between them hold on a shared machine whose
+speed drifts. SB3's
 ``TD3.train`` at its defaults is measured in the same run.
 
     python benchmarks/update_throughput.py --threads 1
@@ -59,6 +60,7 @@ CONFIGS = {
 # mode: (amp, compile, fused): fused is whether ``mlp_forward`` may use its fused Linear+ReLU kernels
 MODES = {
     "fp32 eager": (False, False, True),
+    "fp32 eager, unfused": (False, False, False),
     "bf16 eager, unfused": (True, False, False),
     "bf16 eager": (True, False, True),
     "fp32 compile": (False, True, True),
@@ -179,11 +181,12 @@ def time_steps(train_step, device: th.device, min_seconds: float, min_steps: int
 
 def fasttd3_samples_per_second(
     config: Config, device: th.device, modes: list[str], min_seconds: float, rounds: int = 3
-) -> dict[str, tuple[float, float]]:
+) -> tuple[dict[str, tuple[float, float]], dict[bool, float]]:
     """
-    :return: For each mode, samples/s and the first call's seconds (compilation included). The
-        modes are timed in ``rounds`` interleaved rounds, each mode's best window counting: a slow
-        spell of the shared machine then hits every mode instead of the one it happens to overlap.
+    :return: For each mode, samples/s and the first call's seconds (compilation included); and the
+        fp32 (``False``) and bf16 (``True``) matmul rooflines. The modes and the rooflines are
+        measured in ``rounds`` interleaved rounds, each one's best window counting: a slow spell of
+        the shared machine then hits every mode and the roofline instead of the one it happens to overlap.
     """
     models, first_calls = {}, {}
     seconds = dict.fromkeys(modes, float("inf"))
@@ -199,14 +202,17 @@ def fasttd3_samples_per_second(
             if compile and not model._critic_loss_fn.is_compiled:
                 print(f"  ({config.name}: compilation failed, measured eagerly)")
             models[mode] = model
+        peaks = dict.fromkeys((False, True), 0.0)
         for _ in range(rounds):
+            for amp, dtype in ((False, th.float32), (True, th.bfloat16)):
+                peaks[amp] = max(peaks[amp], matmul_roofline(device, dtype, repeats=2))
             for mode, model in models.items():
                 acceleration.FUSE_LINEAR_RELU = MODES[mode][2]
                 step = partial(model.train, gradient_steps=2, batch_size=config.batch_size)
                 seconds[mode] = min(seconds[mode], time_steps(step, device, min_seconds / rounds, 4, windows=1))
     finally:
         acceleration.FUSE_LINEAR_RELU = True
-    return {mode: (config.batch_size / seconds[mode], first_calls[mode]) for mode in modes}
+    return {mode: (config.batch_size / seconds[mode], first_calls[mode]) for mode in modes}, peaks
 
 
 def td3_samples_per_second(device: th.device, obs_dim: int, action_dim: int, min_seconds: float) -> tuple[float, int]:
@@ -241,16 +247,18 @@ def main() -> None:
     info = machine_info()
     print(f"Machine: {info['cpu']}, {info['cores']} cores, {info['cuda'] or 'no GPU'}; torch {info['torch']}")
     print(f"Device: {device}; torch threads: {th.get_num_threads()}")
-    peaks = {False: matmul_roofline(device, th.float32), True: matmul_roofline(device, th.bfloat16)}
-    fp32_peak, bf16_peak = peaks[False] / 1e9, peaks[True] / 1e9
-    print(f"Matmul roofline (4096x1024 @ 1024x1024, best of 5): fp32 {fp32_peak:.0f} GFLOP/s, bf16 {bf16_peak:.0f} GFLOP/s")
+    print(
+        "Matmul roofline: a 4096x1024 @ 1024x1024 matmul, measured in each timing round (the best counts, per configuration)"
+    )
     print()
     print("| config | batch | mode | samples/s | vs fp32 eager | GFLOP/s | roofline | first call (s) |")
     print("|---|---|---|---|---|---|---|---|")
+    rooflines = []
     for name in args.configs:
         config = CONFIGS[name]
         flops = gradient_step_flops(config)
-        measured = fasttd3_samples_per_second(config, device, args.modes, args.min_seconds)
+        measured, peaks = fasttd3_samples_per_second(config, device, args.modes, args.min_seconds)
+        rooflines.append(f"{name}: fp32 {peaks[False] / 1e9:.0f}, bf16 {peaks[True] / 1e9:.0f}")
         baseline = measured["fp32 eager"][0] if "fp32 eager" in measured else None
         for mode, (samples, first_call) in measured.items():
             amp = MODES[mode][0]
@@ -269,6 +277,8 @@ def main() -> None:
             f"{td3_samples * td3_flops / 1e9:.0f} | {100 * td3_samples * td3_flops / peaks[False]:.0f}% of fp32 | - |",
             flush=True,
         )
+    print()
+    print("Matmul roofline (GFLOP/s): " + "; ".join(rooflines))
 
 
 if __name__ == "__main__":

@@ -10,7 +10,14 @@ from torch import nn
 
 from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common import acceleration
-from sb3_fasttd3.common.acceleration import CompiledFunction, cpu_has_bf16_matmul, mlp_forward, resolve_amp
+from sb3_fasttd3.common.acceleration import (
+    CompiledFunction,
+    autocast,
+    cpu_has_bf16_matmul,
+    fused_linear_relu_dtype,
+    mlp_forward,
+    resolve_amp,
+)
 
 SMALL = dict(batch_size=128, num_atoms=21, v_min=-200.0, v_max=50.0, learning_starts=0, policy_kwargs=dict(net_arch=[64, 64]))
 
@@ -31,28 +38,54 @@ def test_amp_resolution():
         FastTD3("MlpPolicy", "NoSuchEnv-v0", compile="fastest")
 
 
-@pytest.mark.skipif(not acceleration._has_fused_linear_relu(), reason="torch built without oneDNN")
+needs_fused_kernels = pytest.mark.skipif(not acceleration.HAS_FUSED_LINEAR_RELU, reason="torch built without oneDNN")
+
+
+@needs_fused_kernels
 @pytest.mark.parametrize("squash_output", [False, True])
-def test_fused_linear_relu_matches_autocast(squash_output):
+@pytest.mark.parametrize("amp", [False, True])
+@pytest.mark.parametrize("input_grad", [False, True])
+def test_fused_linear_relu_matches_the_layers(squash_output, amp, input_grad):
     th.manual_seed(0)
     layers = nn.Sequential(*create_mlp(13, 5, [64, 32], nn.ReLU, squash_output=squash_output))
-    x = th.randn(256, 13, requires_grad=True)
+    x = th.randn(256, 13, requires_grad=input_grad)
     results = []
     for fused in (False, True):
         layers.zero_grad(set_to_none=True)
         x.grad = None
-        with th.autocast("cpu", dtype=th.bfloat16):
-            assert acceleration._fuses_linear_relu(x)
+        with autocast(x.device, amp):
+            assert fused_linear_relu_dtype(x) == (th.bfloat16 if amp else th.float32)
             output = mlp_forward(layers, x) if fused else layers(x)
             with th.no_grad():
                 no_grad_output = mlp_forward(layers, x) if fused else layers(x)
         output.float().square().sum().backward()
-        results.append([output.float(), no_grad_output.float(), x.grad, *(p.grad for p in layers.parameters())])
+        gradients = [p.grad for p in layers.parameters()] + ([x.grad] if input_grad else [])
+        assert all(g is not None and g.dtype == th.float32 for g in gradients)
+        results.append([output.float(), no_grad_output.float(), *gradients])
     for reference, fused in zip(*results):
-        # The same oneDNN kernels, up to bf16 rounding of the fused bias
-        th.testing.assert_close(fused, reference, rtol=2e-2, atol=2e-2 * reference.abs().max().item())
-    # Outside autocast mlp_forward is exactly the module
-    assert th.equal(mlp_forward(layers, x), layers(x))
+        if amp:  # The same oneDNN kernels, up to bf16 rounding of the fused bias
+            th.testing.assert_close(fused, reference, rtol=2e-2, atol=2e-2 * reference.abs().max().item())
+        else:
+            th.testing.assert_close(fused, reference, rtol=1e-5, atol=1e-5)
+    acceleration.FUSE_LINEAR_RELU = False
+    try:
+        assert fused_linear_relu_dtype(x) is None
+    finally:
+        acceleration.FUSE_LINEAR_RELU = True
+    assert fused_linear_relu_dtype(x.double()) is None  # only float32 and bf16 autocast fuse
+
+
+@needs_fused_kernels
+@pytest.mark.parametrize("dtype", [th.float32, th.bfloat16])
+def test_fused_kernel_operators(dtype):
+    # Schema, fake (meta) implementation and aliasing of the operators compiled code calls
+    x, weight, bias = th.randn(8, 5, dtype=dtype), th.randn(4, 5, dtype=dtype), th.randn(4, dtype=dtype)
+    th.library.opcheck(acceleration._linear_relu_op, (x, weight, bias))
+    output = acceleration._linear_relu_op(x, weight, bias)
+    for input_grad in (False, True):
+        for weight_grad in (False, True):
+            args = (th.randn_like(output), x, weight, output, input_grad, weight_grad)
+            th.library.opcheck(acceleration._linear_relu_backward_op, args)
 
 
 def test_bf16_and_fp32_losses_agree():
@@ -128,9 +161,10 @@ def test_a_slow_compilation_is_reported(monkeypatch):
 
 
 @pytest.mark.slow
-def test_compiled_training_matches_eager_losses():
+@pytest.mark.parametrize("amp", [False, True])
+def test_compiled_training_matches_eager_losses(amp):
     """Real inductor compilation on this CPU (C++ compiler needed): same losses as eager on the same batch."""
-    model = trained_model(compile=True, amp=False)
+    model = trained_model(compile=True, amp=amp)
     assert model._critic_loss_fn.is_compiled and model._critic_loss_fn.first_call_seconds is not None
     data = model.replay_buffer.sample(model.batch_size)
     th.manual_seed(3)
@@ -138,8 +172,15 @@ def test_compiled_training_matches_eager_losses():
     th.manual_seed(3)
     eager_loss, _ = model._critic_loss(data)
     # The target noise RNG differs between inductor and eager; target_policy_noise is tiny (0.001)
-    assert compiled_loss.item() == pytest.approx(eager_loss.item(), rel=1e-3)
-    assert model._actor_loss_fn(data).item() == pytest.approx(model._actor_loss(data).item(), rel=1e-4, abs=1e-4)
+    assert compiled_loss.item() == pytest.approx(eager_loss.item(), rel=1e-3 if not amp else 2e-2)
+    tolerance = dict(rel=1e-4, abs=1e-4) if not amp else dict(rel=2e-2, abs=1e-2)
+    assert model._actor_loss_fn(data).item() == pytest.approx(model._actor_loss(data).item(), **tolerance)
+    if acceleration.HAS_FUSED_LINEAR_RELU:
+        # On CPU the compiled steps call the fused kernels' operators, forward and backward
+        with th.profiler.profile(activities=[th.profiler.ProfilerActivity.CPU]) as profile:
+            model.train(gradient_steps=2, batch_size=model.batch_size)
+        events = {event.key for event in profile.key_averages()}
+        assert {"sb3_fasttd3::linear_relu", "sb3_fasttd3::linear_relu_backward"} <= events
 
 
 @pytest.mark.slow

@@ -75,8 +75,9 @@ def test_update_throughput_times_every_mode_interleaved():
     update_throughput = load_benchmark("update_throughput")
     config = update_throughput.Config("tiny", 3, 1, [8], [8], batch_size=16, num_atoms=11)
     modes = ["fp32 eager", "bf16 eager", "bf16 eager, unfused"]
-    measured = update_throughput.fasttd3_samples_per_second(config, th.device("cpu"), modes, min_seconds=0.3, rounds=2)
+    measured, peaks = update_throughput.fasttd3_samples_per_second(config, th.device("cpu"), modes, min_seconds=0.3, rounds=2)
     assert list(measured) == modes
     assert all(samples > 0 and first_call > 0 for samples, first_call in measured.values())
+    assert set(peaks) == {False, True} and all(peak > 0 for peak in peaks.values())
     # The unfused mode switches the fused kernels off only while it is timed
     assert acceleration.FUSE_LINEAR_RELU is True

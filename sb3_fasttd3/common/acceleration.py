@@ -130,71 +130,106 @@ class CompiledFunction:
             self.first_call_seconds = time.perf_counter() - start
 
 
+def _linear_relu(x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+    return th.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [], "")
+
+
+def _linear_relu_backward(
+    grad_output: th.Tensor, x: th.Tensor, weight: th.Tensor, output: th.Tensor, input_grad: bool, weight_grad: bool
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """:return: The gradients of x, weight and bias, empty where not asked for."""
+    grad = th.ops.aten.threshold_backward(grad_output, output, 0)
+    grad_x = grad @ weight if input_grad else grad.new_empty(0)
+    if not weight_grad:
+        return grad_x, grad.new_empty(0), grad.new_empty(0)
+    return grad_x, grad.t() @ x, grad.sum(dim=0)
+
+
+# The same kernels as operators of their own, for compiled code: inductor cannot lower the fused
+# kernel in training graphs, and its own graphs for these layers' backward were measured slower than eager
+_linear_relu_op = th.library.custom_op("sb3_fasttd3::linear_relu", _linear_relu, mutates_args=())
+_linear_relu_backward_op = th.library.custom_op("sb3_fasttd3::linear_relu_backward", _linear_relu_backward, mutates_args=())
+
+
+@_linear_relu_op.register_fake
+def _(x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+    return x.new_empty(x.shape[0], weight.shape[0])
+
+
+@_linear_relu_backward_op.register_fake
+def _(
+    grad_output: th.Tensor, x: th.Tensor, weight: th.Tensor, output: th.Tensor, input_grad: bool, weight_grad: bool
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    return (
+        th.empty_like(x) if input_grad else x.new_empty(0),
+        th.empty_like(weight) if weight_grad else x.new_empty(0),
+        x.new_empty(weight.shape[0] if weight_grad else 0),
+    )
+
+
 class _LinearReLU(th.autograd.Function):
     """
-    ``relu(x @ weight.T + bias)`` as one oneDNN matmul with the bias and the ReLU fused into it
-    (the op inductor uses on CPU); the backward is the usual one.
+    ``relu(x @ weight.T + bias)`` as one oneDNN matmul with the bias and the ReLU fused into it;
+    the backward is the usual one. Compiled code calls the kernels through their custom operators,
+    eager code directly (an operator's dispatch costs about 30 us a call).
     """
 
     @staticmethod
     def forward(ctx: Any, x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
-        output = th.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [], "")
+        output = (_linear_relu_op if th.compiler.is_compiling() else _linear_relu)(x, weight, bias)
         ctx.save_for_backward(x, weight, output)
         return output
 
     @staticmethod
     def backward(ctx: Any, grad_output: th.Tensor) -> tuple[th.Tensor | None, ...]:
         x, weight, output = ctx.saved_tensors
-        grad = th.ops.aten.threshold_backward(grad_output, output, 0)
-        grad_x = grad @ weight if ctx.needs_input_grad[0] else None
-        grad_weight = grad.t() @ x if ctx.needs_input_grad[1] else None
-        grad_bias = grad.sum(dim=0) if ctx.needs_input_grad[2] else None
-        return grad_x, grad_weight, grad_bias
+        input_grad, weight_grad = ctx.needs_input_grad[0], ctx.needs_input_grad[1] or ctx.needs_input_grad[2]
+        backward = _linear_relu_backward_op if th.compiler.is_compiling() else _linear_relu_backward
+        grad_x, grad_weight, grad_bias = backward(grad_output, x, weight, output, input_grad, weight_grad)
+        return (grad_x if input_grad else None), *((grad_weight, grad_bias) if weight_grad else (None, None))
 
 
-#: Whether :func:`mlp_forward` fuses Linear+ReLU under bf16 autocast on CPU (set False to compare)
+#: Whether :func:`mlp_forward` fuses Linear+ReLU on CPU (set False to compare)
 FUSE_LINEAR_RELU = True
+#: Whether this build of torch has the fused oneDNN kernel (a constant: dynamo cannot trace the check)
+HAS_FUSED_LINEAR_RELU = th.backends.mkldnn.is_available() and hasattr(th.ops.mkldnn, "_linear_pointwise")
 
 
-@functools.cache
-def _has_fused_linear_relu() -> bool:
-    return th.backends.mkldnn.is_available() and hasattr(th.ops.mkldnn, "_linear_pointwise")
-
-
-def _fuses_linear_relu(x: th.Tensor) -> bool:
-    """Eager bf16 autocast on CPU, where oneDNN can fuse the bias and ReLU into the matmul."""
-    return (
-        FUSE_LINEAR_RELU
-        and x.device.type == "cpu"
-        and x.dim() == 2
-        and th.is_autocast_enabled("cpu")
-        and th.get_autocast_dtype("cpu") == th.bfloat16
-        and not th.compiler.is_compiling()
-        and _has_fused_linear_relu()
-    )
+def fused_linear_relu_dtype(x: th.Tensor) -> th.dtype | None:
+    """
+    :return: The dtype in which :func:`mlp_forward` runs fused Linear+ReLU kernels for the input
+        ``x``: bf16 under bf16 autocast on CPU, float32 for a float32 input on CPU outside autocast,
+        None (no fusion) otherwise
+    """
+    if not (FUSE_LINEAR_RELU and HAS_FUSED_LINEAR_RELU and x.device.type == "cpu" and x.dim() == 2):
+        return None
+    if th.is_autocast_enabled("cpu"):
+        return th.bfloat16 if th.get_autocast_dtype("cpu") == th.bfloat16 else None
+    return th.float32 if x.dtype == th.float32 else None
 
 
 def mlp_forward(layers: nn.Sequential, x: th.Tensor) -> th.Tensor:
     """
-    ``layers(x)``, except under eager bf16 autocast on CPU, where every ``Linear`` followed by a
-    ``ReLU`` runs as one fused oneDNN kernel: the activations are written once instead of three
-    times (matmul, bias, ReLU), which is most of the non-matmul time of a gradient step on CPU.
-    The results and gradients are those of ``layers(x)`` under autocast (tested).
+    ``layers(x)``, except on CPU, where every ``Linear`` followed by a ``ReLU`` runs as one fused
+    oneDNN kernel, eagerly and compiled: the activations are written once instead of three times
+    (matmul, bias, ReLU), and compiled code calls the same kernels as eager code for these layers
+    (inductor's own CPU training graphs for them were measured 10-15% slower, see
+    ``benchmarks/README.md``). The results and gradients are those of ``layers(x)`` (tested).
 
     :param layers: An MLP such as SB3's ``create_mlp`` builds
     :param x: Input, ``[batch, features]``
     """
-    if not _fuses_linear_relu(x):
+    dtype = fused_linear_relu_dtype(x)
+    if dtype is None:
         return layers(x)
     modules = list(layers)
-    x = x.to(th.bfloat16)
+    x = x.to(dtype)
     i = 0
     while i < len(modules):
         module = modules[i]
         next_module = modules[i + 1] if i + 1 < len(modules) else None
         if isinstance(module, nn.Linear) and module.bias is not None and type(next_module) is nn.ReLU:
-            # Without grad, the autograd function records nothing and only runs the fused kernel
-            x = _LinearReLU.apply(x, module.weight.to(th.bfloat16), module.bias.to(th.bfloat16))
+            x = _LinearReLU.apply(x, module.weight.to(dtype), module.bias.to(dtype))
             i += 2
         else:
             x = module(x)
