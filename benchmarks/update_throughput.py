@@ -2,14 +2,13 @@
 
 A gradient step is a critic step, the actor step every ``policy_delay`` critic steps (counted
 as its share), and the Polyak update of the critic targets. For each configuration and mode
-(fp32 and bf16 eager, each with and without the fused Linear+ReLU kernels, fp32 compiled,
-bf16 compiled) the table gives samples/s (batch size
-times gradient steps per second), the achieved matmul FLOP/s as a share of this machine's
-measured fp32 or bf16 matmul throughput (the roofline), the ratio to fp32 eager, and the
-first-call (compilation) time. The modes of a configuration and the roofline are measured in
-interleaved rounds (best window each), so the ratios between them hold on a shared machine whose
-speed drifts. SB3's
-``TD3.train`` at its defaults is measured in the same run.
+(fp32 and bf16 eager, each with and without the fused Linear+ReLU kernels of the CPU, fp32
+compiled, bf16 compiled) the table gives samples/s (batch size times gradient steps per second),
+the achieved matmul FLOP/s as a share of this machine's measured fp32 or bf16 matmul throughput
+(the roofline), the ratio to fp32 eager, and the first-call (compilation) time. The modes of a
+configuration and the roofline are measured in interleaved rounds (best window each), so the
+ratios between them hold on a shared machine whose speed drifts. SB3's ``TD3.train`` at its
+defaults is measured in the same run.
 
     python benchmarks/update_throughput.py --threads 1
     python benchmarks/update_throughput.py --device cuda --configs paper-4096 paper-32768
@@ -109,7 +108,7 @@ def gradient_step_flops(config: Config, policy_delay: int = 2, n_critics: int = 
     return critic_step + actor_step / policy_delay
 
 
-def matmul_roofline(device: th.device, dtype: th.dtype, repeats: int = 5) -> float:
+def matmul_roofline(device: th.device, dtype: th.dtype, repeats: int = 2) -> float:
     """Measured FLOP/s of a large matmul, the best of ``repeats`` windows (the peak the update's matmuls can reach)."""
     a = th.randn(4096, 1024, device=device, dtype=dtype)
     b = th.randn(1024, 1024, device=device, dtype=dtype)
@@ -205,7 +204,7 @@ def fasttd3_samples_per_second(
         peaks = dict.fromkeys((False, True), 0.0)
         for _ in range(rounds):
             for amp, dtype in ((False, th.float32), (True, th.bfloat16)):
-                peaks[amp] = max(peaks[amp], matmul_roofline(device, dtype, repeats=2))
+                peaks[amp] = max(peaks[amp], matmul_roofline(device, dtype))
             for mode, model in models.items():
                 acceleration.FUSE_LINEAR_RELU = MODES[mode][2]
                 step = partial(model.train, gradient_steps=2, batch_size=config.batch_size)

@@ -45,7 +45,7 @@ needs_fused_kernels = pytest.mark.skipif(not acceleration.HAS_FUSED_LINEAR_RELU,
 @pytest.mark.parametrize("squash_output", [False, True])
 @pytest.mark.parametrize("amp", [False, True])
 @pytest.mark.parametrize("input_grad", [False, True])
-def test_fused_linear_relu_matches_the_layers(squash_output, amp, input_grad):
+def test_fused_linear_relu_matches_the_layers(squash_output, amp, input_grad, monkeypatch):
     th.manual_seed(0)
     layers = nn.Sequential(*create_mlp(13, 5, [64, 32], nn.ReLU, squash_output=squash_output))
     x = th.randn(256, 13, requires_grad=input_grad)
@@ -67,12 +67,9 @@ def test_fused_linear_relu_matches_the_layers(squash_output, amp, input_grad):
             th.testing.assert_close(fused, reference, rtol=2e-2, atol=2e-2 * reference.abs().max().item())
         else:
             th.testing.assert_close(fused, reference, rtol=1e-5, atol=1e-5)
-    acceleration.FUSE_LINEAR_RELU = False
-    try:
-        assert fused_linear_relu_dtype(x) is None
-    finally:
-        acceleration.FUSE_LINEAR_RELU = True
     assert fused_linear_relu_dtype(x.double()) is None  # only float32 and bf16 autocast fuse
+    monkeypatch.setattr(acceleration, "FUSE_LINEAR_RELU", False)
+    assert fused_linear_relu_dtype(x) is None
 
 
 @needs_fused_kernels

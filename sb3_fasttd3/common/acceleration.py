@@ -186,7 +186,9 @@ class _LinearReLU(th.autograd.Function):
         input_grad, weight_grad = ctx.needs_input_grad[0], ctx.needs_input_grad[1] or ctx.needs_input_grad[2]
         backward = _linear_relu_backward_op if th.compiler.is_compiling() else _linear_relu_backward
         grad_x, grad_weight, grad_bias = backward(grad_output, x, weight, output, input_grad, weight_grad)
-        return (grad_x if input_grad else None), *((grad_weight, grad_bias) if weight_grad else (None, None))
+        if not weight_grad:
+            return (grad_x if input_grad else None), None, None
+        return (grad_x if input_grad else None), grad_weight, grad_bias
 
 
 #: Whether :func:`mlp_forward` fuses Linear+ReLU on CPU (set False to compare)
