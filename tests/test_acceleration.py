@@ -44,32 +44,35 @@ needs_fused_kernels = pytest.mark.skipif(not acceleration.HAS_FUSED_LINEAR_RELU,
 @needs_fused_kernels
 @pytest.mark.parametrize("squash_output", [False, True])
 @pytest.mark.parametrize("amp", [False, True])
-@pytest.mark.parametrize("input_grad", [False, True])
-def test_fused_linear_relu_matches_the_layers(squash_output, amp, input_grad, monkeypatch):
+@pytest.mark.parametrize("input_grads", [(), (0,), (1,), (0, 1)])
+def test_fused_linear_relu_matches_the_layers(squash_output, amp, input_grads, monkeypatch):
+    # Two input blocks (as the critic's observations and actions), each with or without a gradient
     th.manual_seed(0)
     layers = nn.Sequential(*create_mlp(13, 5, [64, 32], nn.ReLU, squash_output=squash_output))
-    x = th.randn(256, 13, requires_grad=input_grad)
+    blocks = [th.randn(256, 9, requires_grad=0 in input_grads), th.randn(256, 4, requires_grad=1 in input_grads)]
     results = []
     for fused in (False, True):
         layers.zero_grad(set_to_none=True)
-        x.grad = None
-        with autocast(x.device, amp):
-            assert fused_linear_relu_dtype(x) == (th.bfloat16 if amp else th.float32)
-            output = mlp_forward(layers, x) if fused else layers(x)
+        for block in blocks:
+            block.grad = None
+        with autocast(blocks[0].device, amp):
+            assert fused_linear_relu_dtype(blocks[0]) == (th.bfloat16 if amp else th.float32)
+            output = mlp_forward(layers, *blocks) if fused else layers(th.cat(blocks, dim=1))
             with th.no_grad():
-                no_grad_output = mlp_forward(layers, x) if fused else layers(x)
+                no_grad_output = mlp_forward(layers, *blocks) if fused else layers(th.cat(blocks, dim=1))
         output.float().square().sum().backward()
-        gradients = [p.grad for p in layers.parameters()] + ([x.grad] if input_grad else [])
+        gradients = [p.grad for p in layers.parameters()] + [blocks[i].grad for i in input_grads]
         assert all(g is not None and g.dtype == th.float32 for g in gradients)
+        assert all(block.grad is None for i, block in enumerate(blocks) if i not in input_grads)
         results.append([output.float(), no_grad_output.float(), *gradients])
     for reference, fused in zip(*results):
         if amp:  # The same oneDNN kernels, up to bf16 rounding of the fused bias
             th.testing.assert_close(fused, reference, rtol=2e-2, atol=2e-2 * reference.abs().max().item())
         else:
             th.testing.assert_close(fused, reference, rtol=1e-5, atol=1e-5)
-    assert fused_linear_relu_dtype(x.double()) is None  # only float32 and bf16 autocast fuse
+    assert fused_linear_relu_dtype(blocks[0].double()) is None  # only float32 and bf16 autocast fuse
     monkeypatch.setattr(acceleration, "FUSE_LINEAR_RELU", False)
-    assert fused_linear_relu_dtype(x) is None
+    assert fused_linear_relu_dtype(blocks[0]) is None
 
 
 @needs_fused_kernels
@@ -79,9 +82,9 @@ def test_fused_kernel_operators(dtype):
     x, weight, bias = th.randn(8, 5, dtype=dtype), th.randn(4, 5, dtype=dtype), th.randn(4, dtype=dtype)
     th.library.opcheck(acceleration._linear_relu_op, (x, weight, bias))
     output = acceleration._linear_relu_op(x, weight, bias)
-    for input_grad in (False, True):
+    for input_columns in ((0, 0), (0, 5), (2, 5)):
         for weight_grad in (False, True):
-            args = (th.randn_like(output), x, weight, output, input_grad, weight_grad)
+            args = (th.randn_like(output), x, weight, output, *input_columns, weight_grad)
             th.library.opcheck(acceleration._linear_relu_backward_op, args)
 
 

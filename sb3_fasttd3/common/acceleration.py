@@ -135,11 +135,21 @@ def _linear_relu(x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
 
 
 def _linear_relu_backward(
-    grad_output: th.Tensor, x: th.Tensor, weight: th.Tensor, output: th.Tensor, input_grad: bool, weight_grad: bool
+    grad_output: th.Tensor,
+    x: th.Tensor,
+    weight: th.Tensor,
+    output: th.Tensor,
+    input_start: int,
+    input_stop: int,
+    weight_grad: bool,
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    """:return: The gradients of x, weight and bias, empty where not asked for."""
+    """
+    :return: The gradients of the input columns ``input_start:input_stop`` (empty when the range
+        is), of the weight and of the bias (empty unless ``weight_grad``)
+    """
     grad = th.ops.aten.threshold_backward(grad_output, output, 0)
-    grad_x = grad @ weight if input_grad else grad.new_empty(0)
+    # Only the columns asked for: the actor loss needs the critic's action columns, not its observation ones
+    grad_x = grad @ weight[:, input_start:input_stop] if input_stop > input_start else grad.new_empty(0)
     if not weight_grad:
         return grad_x, grad.new_empty(0), grad.new_empty(0)
     return grad_x, grad.t() @ x, grad.sum(dim=0)
@@ -158,10 +168,16 @@ def _(x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
 
 @_linear_relu_backward_op.register_fake
 def _(
-    grad_output: th.Tensor, x: th.Tensor, weight: th.Tensor, output: th.Tensor, input_grad: bool, weight_grad: bool
+    grad_output: th.Tensor,
+    x: th.Tensor,
+    weight: th.Tensor,
+    output: th.Tensor,
+    input_start: int,
+    input_stop: int,
+    weight_grad: bool,
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
     return (
-        th.empty_like(x) if input_grad else x.new_empty(0),
+        x.new_empty(x.shape[0], input_stop - input_start) if input_stop > input_start else x.new_empty(0),
         th.empty_like(weight) if weight_grad else x.new_empty(0),
         x.new_empty(weight.shape[0] if weight_grad else 0),
     )
@@ -169,26 +185,38 @@ def _(
 
 class _LinearReLU(th.autograd.Function):
     """
-    ``relu(x @ weight.T + bias)`` as one oneDNN matmul with the bias and the ReLU fused into it;
-    the backward is the usual one. Compiled code calls the kernels through their custom operators,
-    eager code directly (an operator's dispatch costs about 30 us a call).
+    ``relu(cat(inputs, dim=1) @ weight.T + bias)`` as one oneDNN matmul with the bias and the ReLU
+    fused into it; the backward is the usual one, except that only the input blocks that need a
+    gradient get one. Compiled code calls the kernels through their custom operators, eager code
+    directly (an operator's dispatch costs about 30 us a call).
     """
 
     @staticmethod
-    def forward(ctx: Any, x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+    def forward(ctx: Any, weight: th.Tensor, bias: th.Tensor, *inputs: th.Tensor) -> th.Tensor:
+        x = inputs[0] if len(inputs) == 1 else th.cat(inputs, dim=1)
         output = (_linear_relu_op if th.compiler.is_compiling() else _linear_relu)(x, weight, bias)
         ctx.save_for_backward(x, weight, output)
+        ctx.input_widths = [part.shape[1] for part in inputs]
         return output
 
     @staticmethod
     def backward(ctx: Any, grad_output: th.Tensor) -> tuple[th.Tensor | None, ...]:
         x, weight, output = ctx.saved_tensors
-        input_grad, weight_grad = ctx.needs_input_grad[0], ctx.needs_input_grad[1] or ctx.needs_input_grad[2]
+        weight_grad = ctx.needs_input_grad[0] or ctx.needs_input_grad[1]
+        bounds = [0]
+        for width in ctx.input_widths:
+            bounds.append(bounds[-1] + width)
+        # The columns spanned by the input blocks that need a gradient
+        needed = [i for i, needs_grad in enumerate(ctx.needs_input_grad[2:]) if needs_grad]
+        start, stop = (bounds[needed[0]], bounds[needed[-1] + 1]) if needed else (0, 0)
         backward = _linear_relu_backward_op if th.compiler.is_compiling() else _linear_relu_backward
-        grad_x, grad_weight, grad_bias = backward(grad_output, x, weight, output, input_grad, weight_grad)
+        grad_x, grad_weight, grad_bias = backward(grad_output, x, weight, output, start, stop, weight_grad)
+        input_grads = [
+            grad_x[:, bounds[i] - start : bounds[i + 1] - start] if i in needed else None for i in range(len(bounds) - 1)
+        ]
         if not weight_grad:
-            return (grad_x if input_grad else None), None, None
-        return (grad_x if input_grad else None), grad_weight, grad_bias
+            return None, None, *input_grads
+        return grad_weight, grad_bias, *input_grads
 
 
 #: Whether :func:`mlp_forward` fuses Linear+ReLU on CPU (set False to compare)
@@ -210,30 +238,38 @@ def fused_linear_relu_dtype(x: th.Tensor) -> th.dtype | None:
     return th.float32 if x.dtype == th.float32 else None
 
 
-def mlp_forward(layers: nn.Sequential, x: th.Tensor) -> th.Tensor:
+def mlp_forward(layers: nn.Sequential, *inputs: th.Tensor) -> th.Tensor:
     """
-    ``layers(x)``, except on CPU, where every ``Linear`` followed by a ``ReLU`` runs as one fused
-    oneDNN kernel, eagerly and compiled: the activations are written once instead of three times
-    (matmul, bias, ReLU), and compiled code calls the same kernels as eager code for these layers
-    (inductor's own CPU training graphs for them were measured 10-15% slower, see
-    ``benchmarks/README.md``). The results and gradients are those of ``layers(x)`` (tested).
+    ``layers(th.cat(inputs, dim=1))``, except on CPU, where every ``Linear`` followed by a ``ReLU``
+    runs as one fused oneDNN kernel, eagerly and compiled: the activations are written once
+    instead of three times (matmul, bias, ReLU), and compiled code calls the same kernels as eager
+    code for these layers (inductor's own CPU training graphs for them were measured 10-15% slower,
+    see ``benchmarks/README.md``). The first fused layer concatenates the inputs itself and
+    computes input gradients only for the blocks that need them. The results and gradients are
+    those of ``layers(th.cat(inputs, dim=1))`` (tested).
 
     :param layers: An MLP such as SB3's ``create_mlp`` builds
-    :param x: Input, ``[batch, features]``
+    :param inputs: Input feature blocks, ``[batch, features_i]`` each
     """
-    dtype = fused_linear_relu_dtype(x)
-    if dtype is None:
-        return layers(x)
+    dtype = fused_linear_relu_dtype(inputs[0])
     modules = list(layers)
-    x = x.to(dtype)
-    i = 0
+    if dtype is None or not _fusable(modules, 0):
+        return layers(inputs[0] if len(inputs) == 1 else th.cat(inputs, dim=1))
+    x = _LinearReLU.apply(modules[0].weight.to(dtype), modules[0].bias.to(dtype), *(part.to(dtype) for part in inputs))
+    i = 2
     while i < len(modules):
-        module = modules[i]
-        next_module = modules[i + 1] if i + 1 < len(modules) else None
-        if isinstance(module, nn.Linear) and module.bias is not None and type(next_module) is nn.ReLU:
-            x = _LinearReLU.apply(x, module.weight.to(dtype), module.bias.to(dtype))
+        if _fusable(modules, i):
+            x = _LinearReLU.apply(modules[i].weight.to(dtype), modules[i].bias.to(dtype), x)
             i += 2
         else:
-            x = module(x)
+            x = modules[i](x)
             i += 1
     return x
+
+
+def _fusable(modules: list[nn.Module], i: int) -> bool:
+    """:return: Whether ``modules[i]`` is a ``Linear`` with a bias followed by a ``ReLU``."""
+    module = modules[i]
+    return (
+        isinstance(module, nn.Linear) and module.bias is not None and i + 1 < len(modules) and type(modules[i + 1]) is nn.ReLU
+    )

@@ -50,8 +50,17 @@ class RunningNormalizer(nn.Module):
     def std(self) -> th.Tensor:
         return self.var.sqrt().clamp(min=self.min_std)
 
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        return (x.float() - self.mean) / self.std
+    def forward(self, x: th.Tensor, dtype: th.dtype = th.float32) -> th.Tensor:
+        """
+        :param x: Samples, shape ``(batch_size, *shape)``
+        :param dtype: Dtype of the result; computed in float32 and rounded once (bf16 for the
+            networks under bf16 autocast: one pass over the batch instead of a cast per network)
+        :return: The standardised samples
+        """
+        centered = x.float() - self.mean
+        if dtype == th.float32:
+            return centered / self.std
+        return th.div(centered, self.std, out=th.empty(centered.shape, dtype=dtype, device=centered.device))
 
 
 class RewardScaler(nn.Module):

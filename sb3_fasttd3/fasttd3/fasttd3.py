@@ -575,6 +575,11 @@ class FastTD3(OffPolicyAlgorithm):
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
 
+    @property
+    def _network_dtype(self) -> th.dtype:
+        """The dtype the networks compute in: their inputs are rounded to it once, by the normalisers."""
+        return th.bfloat16 if self._use_amp else th.float32
+
     def _critic_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, th.Tensor]:
         """
         Cross-entropy of the twin C51 critics against the projected target distribution.
@@ -583,10 +588,11 @@ class FastTD3(OffPolicyAlgorithm):
         """
         support = self.critic.support
         weight_sum = data.weights.sum().clamp(min=1.0)
+        dtype = self._network_dtype
         with autocast(self.device, self._use_amp):
-            _, critic_obs = self.policy.network_inputs(data.observations)
+            _, critic_obs = self.policy.network_inputs(data.observations, dtype)
             with th.no_grad():
-                next_actor_obs, next_critic_obs = self.policy.network_inputs(data.next_observations)
+                next_actor_obs, next_critic_obs = self.policy.network_inputs(data.next_observations, dtype)
                 returns = self.reward_scaler(data.rewards) if self.normalize_reward else data.rewards
                 # Target policy smoothing; the target action comes from the online actor (no target actor)
                 noise = (th.randn_like(data.actions) * self.target_policy_noise).clamp(
@@ -608,7 +614,7 @@ class FastTD3(OffPolicyAlgorithm):
     def _actor_loss(self, data: DeviceReplaySamples) -> th.Tensor:
         """:return: Minus the twins' expected value of the actor's actions (their min with CDQ, else their mean)."""
         with autocast(self.device, self._use_amp):
-            actor_obs, critic_obs = self.policy.network_inputs(data.observations)
+            actor_obs, critic_obs = self.policy.network_inputs(data.observations, self._network_dtype)
             q_values = self.critic.q_values(critic_obs, self.actor(actor_obs))  # [n_critics, batch], fp32
         q_values = q_values.min(dim=0).values if self.use_cdq else q_values.mean(dim=0)
         return -(q_values * data.weights).sum() / data.weights.sum().clamp(min=1.0)

@@ -87,9 +87,9 @@ class DistributionalCritic(nn.Module):
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """:return: Logits in float32 (also under bf16 autocast), ``[n_critics, batch, num_atoms]``"""
-        x = th.cat([obs, actions.to(obs.dtype)], dim=-1)
+        actions = actions.to(obs.dtype)
         # Softmax, projection and cross-entropy downstream stay in float32
-        return th.stack([mlp_forward(q_network, x) for q_network in self.q_networks]).float()
+        return th.stack([mlp_forward(q_network, obs, actions) for q_network in self.q_networks]).float()
 
     def q_values(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """:return: Expected values of every twin, ``[n_critics, batch]``"""
@@ -277,19 +277,29 @@ class FastTD3Policy(BasePolicy):
         assert isinstance(obs, dict)
         return th.cat([obs[key].float().flatten(1) for key in keys], dim=1)
 
-    def actor_input(self, obs: PyTorchObs) -> th.Tensor:
-        """:return: The actor's input for raw observations: the actor keys, normalised if enabled."""
+    def actor_input(self, obs: PyTorchObs, dtype: th.dtype = th.float32) -> th.Tensor:
+        """
+        :param obs: Raw observations
+        :param dtype: Dtype the networks compute in (bf16 under bf16 autocast)
+        :return: The actor's input: the actor keys, normalised if enabled
+        """
         features = self._features(obs, self.actor_keys)
-        return features if self.obs_normalizer is None else self.obs_normalizer(features)
+        return features.to(dtype) if self.obs_normalizer is None else self.obs_normalizer(features, dtype)
 
-    def network_inputs(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
-        """:return: The actor's and the critic's inputs (the critic's adds the critic-only keys)."""
-        actor_input = self.actor_input(obs)
+    def network_inputs(self, obs: PyTorchObs, dtype: th.dtype = th.float32) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param obs: Raw observations
+        :param dtype: Dtype the networks compute in (bf16 under bf16 autocast)
+        :return: The actor's and the critic's inputs (the critic's adds the critic-only keys)
+        """
+        actor_input = self.actor_input(obs, dtype)
         if not self.critic_only_keys:
             return actor_input, actor_input
         privileged = self._features(obs, self.critic_only_keys)
-        if self.critic_obs_normalizer is not None:
-            privileged = self.critic_obs_normalizer(privileged)
+        if self.critic_obs_normalizer is None:
+            privileged = privileged.to(dtype)
+        else:
+            privileged = self.critic_obs_normalizer(privileged, dtype)
         return actor_input, th.cat([actor_input, privileged], dim=1)
 
     def update_normalizer(self, obs: PyTorchObs) -> None:
