@@ -89,22 +89,24 @@ def mlp_flops(sizes: list[int]) -> int:
 def gradient_step_flops(config: Config, policy_delay: int = 2, n_critics: int = 2, td3: bool = False) -> float:
     """
     Matmul FLOPs per sample of one gradient step. A backward pass costs one matmul per layer for
-    the weight gradient and one for the input gradient, except the first layer's input gradient
-    when the network's input needs none.
+    the weight gradient and one for the input gradient, except where the network's input needs
+    no gradient (the first layer's input gradient is skipped) or needs it for some columns only.
 
     FastTD3: critic step = target actor forward (A) + target critics forward (C) + critics
     forward, weight and input gradients (3C - C1); actor step = actor forward (A) + critics
-    forward (C) + critics input gradients only (C: the actor loss backpropagates with
-    ``inputs=actor parameters``) + actor weight and input gradients (2A - A1), counted once per
-    ``policy_delay`` critic steps. SB3's TD3 (``td3=True``): the actor loss uses the first critic
-    only but also computes its weight gradients.
+    forward (C) + critics input gradients, for the action columns only in the first layer
+    (C - C1 + C1a: the critics' weights need no gradient there) + actor weight and input gradients
+    (2A - A1), counted once per ``policy_delay`` critic steps. SB3's TD3 (``td3=True``): the
+    actor loss uses the first critic only, computes its weight gradients too, and its first
+    layer's input gradient for every column.
     """
     actor = [config.obs_dim, *config.actor, config.action_dim]
     critic = [config.obs_dim + config.action_dim, *config.critic, config.num_atoms]
     a, c = mlp_flops(actor), n_critics * mlp_flops(critic)
     a1, c1 = 2 * actor[0] * actor[1], n_critics * 2 * critic[0] * critic[1]
+    c1_actions = n_critics * 2 * config.action_dim * critic[1]
     critic_step = a + c + 3 * c - c1
-    actor_step = 3 * a - a1 + (1.5 * c if td3 else 2 * c)
+    actor_step = 3 * a - a1 + (1.5 * c if td3 else 2 * c - c1 + c1_actions)
     return critic_step + actor_step / policy_delay
 
 

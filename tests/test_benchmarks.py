@@ -8,7 +8,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch as th
+from torch.utils import flop_counter
 
 from sb3_fasttd3.common import acceleration
 
@@ -81,3 +83,22 @@ def test_update_throughput_times_every_mode_interleaved():
     assert set(peaks) == {False, True} and all(peak > 0 for peak in peaks.values())
     # The unfused mode switches the fused kernels off only while it is timed
     assert acceleration.FUSE_LINEAR_RELU is True
+
+
+@pytest.mark.skipif(not acceleration.HAS_FUSED_LINEAR_RELU, reason="torch built without oneDNN")
+def test_gradient_step_flops_count_the_matmuls_of_a_train_step():
+    # Independent count: torch's FLOP counter over two gradient steps (two critic steps, one actor
+    # step), with a formula for the fused Linear+ReLU kernel, which it does not know
+    update_throughput = load_benchmark("update_throughput")
+    config = update_throughput.Config("tiny", 7, 3, [16, 8], [32, 16], batch_size=64, num_atoms=11)
+    model = update_throughput.filled_model(config, th.device("cpu"), amp=False, compile=False)
+
+    def linear_pointwise_flops(x_shape, weight_shape, *args, **kwargs) -> int:
+        return 2 * x_shape[0] * x_shape[1] * weight_shape[0]
+
+    fused_kernel = {th.ops.mkldnn._linear_pointwise: linear_pointwise_flops}
+    with flop_counter.FlopCounterMode(display=False, custom_mapping=fused_kernel) as counter:
+        model.train(gradient_steps=2, batch_size=config.batch_size)
+    assert model.actor.optimizer.state  # the actor step ran
+    assert th.ops.mkldnn._linear_pointwise in counter.get_flop_counts()["Global"]
+    assert counter.get_total_flops() == 2 * config.batch_size * update_throughput.gradient_step_flops(config)
