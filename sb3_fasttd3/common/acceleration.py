@@ -2,6 +2,7 @@
 
 import contextlib
 import functools
+import itertools
 import threading
 import time
 import types
@@ -196,16 +197,15 @@ class _LinearReLU(th.autograd.Function):
         x = inputs[0] if len(inputs) == 1 else th.cat(inputs, dim=1)
         output = (_linear_relu_op if th.compiler.is_compiling() else _linear_relu)(x, weight, bias)
         ctx.save_for_backward(x, weight, output)
-        ctx.input_widths = [part.shape[1] for part in inputs]
+        # Each block's first and last column + 1
+        ctx.bounds = list(itertools.accumulate((part.shape[1] for part in inputs), initial=0))
         return output
 
     @staticmethod
     def backward(ctx: Any, grad_output: th.Tensor) -> tuple[th.Tensor | None, ...]:
         x, weight, output = ctx.saved_tensors
         weight_grad = ctx.needs_input_grad[0] or ctx.needs_input_grad[1]
-        bounds = [0]
-        for width in ctx.input_widths:
-            bounds.append(bounds[-1] + width)
+        bounds = ctx.bounds
         # The columns spanned by the input blocks that need a gradient
         needed = [i for i, needs_grad in enumerate(ctx.needs_input_grad[2:]) if needs_grad]
         start, stop = (bounds[needed[0]], bounds[needed[-1] + 1]) if needed else (0, 0)
