@@ -32,6 +32,8 @@ LABELS = {
     "fasttd3": "FastTD3",
     "fasttd3-2x2048": "FastTD3, 2 steps of 2048 (previous setting)",
     "fasttd3-8envs-2x512": "FastTD3, 8 envs, 2 steps of 512",
+    "fasttd3-compile": "FastTD3, compile=True",
+    "fasttd3-eager": "FastTD3, eager beside compile seed 2",
     "td3": "SB3 TD3",
     "sac": "SB3 SAC",
     "tqc": "sb3-contrib TQC",

@@ -22,6 +22,8 @@ variant() {  # label env seed budget-seconds eval-every key=value...: FastTD3 wi
 previous() { variant 2x2048 "$1" "$2" "$3" "$4" gradient_steps=2 batch_size=2048; }
 # env seed budget-seconds: 8 envs with 2 gradient steps of 512 (tried, not adopted)
 few_envs() { variant 8envs-2x512 "$1" "$2" "$3" 60 n_envs=8 gradient_steps=2 batch_size=512; }
+# env seed budget-seconds: the shipped setting, compiled
+compiled() { variant compile "$1" "$2" "$3" 60 compile=True; }
 
 lane1() {
     run td3 HalfCheetah-v5 0 3600
@@ -33,6 +35,8 @@ lane1() {
     for seed in 0 1 2; do few_envs HalfCheetah-v5 $seed 540; done
     for task in Hopper-v5 Walker2d-v5; do few_envs $task 0 600; done
     run td3 Hopper-v5 0 1800
+    compiled HalfCheetah-v5 0 540
+    compiled HalfCheetah-v5 2 540
 }
 
 lane2() {
@@ -55,6 +59,9 @@ lane2() {
     for seed in 3 4; do few_envs HalfCheetah-v5 $seed 540; done
     for task in Hopper-v5 Walker2d-v5; do few_envs $task 1 600; done
     run td3 Walker2d-v5 0 1800
+    compiled HalfCheetah-v5 1 540
+    # the same code uncompiled, beside compiled seed 2 (the same load), as fasttd3-eager
+    variant eager HalfCheetah-v5 2 540 60 compile=False
 }
 
 case "${1:-all}" in
