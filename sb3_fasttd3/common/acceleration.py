@@ -162,26 +162,9 @@ _linear_relu_op = th.library.custom_op("sb3_fasttd3::linear_relu", _linear_relu,
 _linear_relu_backward_op = th.library.custom_op("sb3_fasttd3::linear_relu_backward", _linear_relu_backward, mutates_args=())
 
 
-@_linear_relu_op.register_fake
-def _(x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
-    return x.new_empty(x.shape[0], weight.shape[0])
-
-
-@_linear_relu_backward_op.register_fake
-def _(
-    grad_output: th.Tensor,
-    x: th.Tensor,
-    weight: th.Tensor,
-    output: th.Tensor,
-    input_start: int,
-    input_stop: int,
-    weight_grad: bool,
-) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    return (
-        x.new_empty(x.shape[0], input_stop - input_start) if input_stop > input_start else x.new_empty(0),
-        th.empty_like(weight) if weight_grad else x.new_empty(0),
-        x.new_empty(weight.shape[0] if weight_grad else 0),
-    )
+# Their fake (shape) implementations are the functions themselves: every op they call has one
+_linear_relu_op.register_fake(_linear_relu)
+_linear_relu_backward_op.register_fake(_linear_relu_backward)
 
 
 class _LinearReLU(th.autograd.Function):

@@ -57,10 +57,7 @@ class RunningNormalizer(nn.Module):
             networks under bf16 autocast: one pass over the batch instead of a cast per network)
         :return: The standardised samples
         """
-        centered = x.float() - self.mean
-        if dtype == th.float32:
-            return centered / self.std
-        return th.div(centered, self.std, out=th.empty(centered.shape, dtype=dtype, device=centered.device))
+        return ((x.float() - self.mean) / self.std).to(dtype)
 
 
 class RewardScaler(nn.Module):
