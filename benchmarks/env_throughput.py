@@ -50,7 +50,7 @@ def learn_transitions_per_second(env_id: str, env, seconds: float) -> float:
     kwargs = to_constructor_kwargs(hyperparams, env.action_space.shape[0])
     model = FastTD3(hyperparams.get("policy", "MlpPolicy"), env, seed=0, **kwargs)
     # Past learning_starts (random actions, no updates) and the first updates
-    model.learn(model.resolved_learning_starts + 4 * env.num_envs)
+    model.learn(model.learning_starts + 4 * env.num_envs)
     transitions, start = model.num_timesteps, time.perf_counter()
     while time.perf_counter() - start < seconds:
         model.learn(4 * env.num_envs, reset_num_timesteps=False)

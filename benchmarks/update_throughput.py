@@ -33,7 +33,6 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import machine_info
 
 from sb3_fasttd3 import FastTD3
-from sb3_fasttd3.common import acceleration
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer
 
 
@@ -56,14 +55,15 @@ CONFIGS = {
     "cpu-halfcheetah": Config("cpu-halfcheetah", 17, 6, [256, 256], [256, 256], 1024),
     "cpu-humanoid": Config("cpu-humanoid", 348, 17, [256, 256], [512, 512, 256], 2048),
 }
-# mode: (amp, compile, fused): fused is whether ``mlp_forward`` may use its fused Linear+ReLU kernels
+# mode: (amp, compile, fuse_linear_relu): the policy's switch of the fused Linear+ReLU CPU kernels
+# (None, the default: fused under bf16 autocast only; the other two are the ablations of that choice)
 MODES = {
-    "fp32 eager": (False, False, True),
-    "fp32 eager, unfused": (False, False, False),
+    "fp32 eager": (False, False, None),
+    "fp32 eager, fused": (False, False, True),
     "bf16 eager, unfused": (True, False, False),
-    "bf16 eager": (True, False, True),
-    "fp32 compile": (False, True, True),
-    "bf16 compile": (True, True, True),
+    "bf16 eager": (True, False, None),
+    "fp32 compile": (False, True, None),
+    "bf16 compile": (True, True, None),
 }
 
 
@@ -132,7 +132,7 @@ def synchronize(device: th.device) -> None:
         th.cuda.synchronize()
 
 
-def filled_model(config: Config, device: th.device, amp: bool, compile: bool) -> FastTD3:
+def filled_model(config: Config, device: th.device, amp: bool, compile: bool, fuse_linear_relu: bool | None = None) -> FastTD3:
     model = FastTD3(
         "MlpPolicy",
         ShapeEnv(config.obs_dim, config.action_dim),
@@ -143,7 +143,7 @@ def filled_model(config: Config, device: th.device, amp: bool, compile: bool) ->
         compile=compile,
         device=device,
         seed=0,
-        policy_kwargs=dict(net_arch=dict(pi=config.actor, qf=config.critic)),
+        policy_kwargs=dict(net_arch=dict(pi=config.actor, qf=config.critic), fuse_linear_relu=fuse_linear_relu),
     )
     model.set_logger(configure(folder=None, format_strings=[]))
     buffer = DeviceReplayBuffer(20_000, model.observation_space, model.action_space, device, n_envs=1)
@@ -191,28 +191,24 @@ def fasttd3_samples_per_second(
     """
     models, first_calls = {}, {}
     seconds = dict.fromkeys(modes, float("inf"))
-    try:
-        for mode in modes:
-            amp, compile, acceleration.FUSE_LINEAR_RELU = MODES[mode]
-            model = filled_model(config, device, amp, compile)
-            start = time.perf_counter()
-            model.train(gradient_steps=2, batch_size=config.batch_size)  # compiles, if compiling
-            synchronize(device)
-            first_calls[mode] = time.perf_counter() - start
-            model.train(gradient_steps=2, batch_size=config.batch_size)
-            if compile and not model._critic_loss_fn.is_compiled:
-                print(f"  ({config.name}: compilation failed, measured eagerly)")
-            models[mode] = model
-        peaks = dict.fromkeys((False, True), 0.0)
-        for _ in range(rounds):
-            for amp, dtype in ((False, th.float32), (True, th.bfloat16)):
-                peaks[amp] = max(peaks[amp], matmul_roofline(device, dtype))
-            for mode, model in models.items():
-                acceleration.FUSE_LINEAR_RELU = MODES[mode][2]
-                step = partial(model.train, gradient_steps=2, batch_size=config.batch_size)
-                seconds[mode] = min(seconds[mode], time_steps(step, device, min_seconds / rounds, 4, windows=1))
-    finally:
-        acceleration.FUSE_LINEAR_RELU = True
+    for mode in modes:
+        amp, compile, fuse_linear_relu = MODES[mode]
+        model = filled_model(config, device, amp, compile, fuse_linear_relu)
+        start = time.perf_counter()
+        model.train(gradient_steps=2, batch_size=config.batch_size)  # compiles, if compiling
+        synchronize(device)
+        first_calls[mode] = time.perf_counter() - start
+        model.train(gradient_steps=2, batch_size=config.batch_size)
+        if compile and not model._critic_loss_fn.is_compiled:
+            print(f"  ({config.name}: compilation failed, measured eagerly)")
+        models[mode] = model
+    peaks = dict.fromkeys((False, True), 0.0)
+    for _ in range(rounds):
+        for amp, dtype in ((False, th.float32), (True, th.bfloat16)):
+            peaks[amp] = max(peaks[amp], matmul_roofline(device, dtype))
+        for mode, model in models.items():
+            step = partial(model.train, gradient_steps=2, batch_size=config.batch_size)
+            seconds[mode] = min(seconds[mode], time_steps(step, device, min_seconds / rounds, 4, windows=1))
     return {mode: (config.batch_size / seconds[mode], first_calls[mode]) for mode in modes}, peaks
 
 

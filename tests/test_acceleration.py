@@ -5,19 +5,10 @@ import warnings
 import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.torch_layers import create_mlp
-from torch import nn
 
 from sb3_fasttd3 import FastTD3
-from sb3_fasttd3.common import acceleration
-from sb3_fasttd3.common.acceleration import (
-    CompiledFunction,
-    autocast,
-    cpu_has_bf16_matmul,
-    fused_linear_relu_dtype,
-    mlp_forward,
-    resolve_amp,
-)
+from sb3_fasttd3.common import acceleration, fused
+from sb3_fasttd3.common.acceleration import CompiledFunction, cpu_has_bf16_matmul, resolve_amp
 
 SMALL = dict(batch_size=128, num_atoms=21, v_min=-200.0, v_max=50.0, learning_starts=0, policy_kwargs=dict(net_arch=[64, 64]))
 
@@ -32,60 +23,10 @@ def test_amp_resolution():
     cpu = th.device("cpu")
     assert resolve_amp("auto", cpu) == cpu_has_bf16_matmul()
     assert resolve_amp(True, cpu) and not resolve_amp(False, cpu)
-    with pytest.raises(ValueError, match="amp must be True, False or 'auto'"):
+    with pytest.raises(ValueError, match="amp must be one of True, False, 'auto' \\(got 'fp16'\\)"):
         FastTD3("MlpPolicy", "NoSuchEnv-v0", amp="fp16")
-    with pytest.raises(ValueError, match="compile must be a bool or one of"):
+    with pytest.raises(ValueError, match="compile must be one of True, False, 'default', 'reduce-overhead'"):
         FastTD3("MlpPolicy", "NoSuchEnv-v0", compile="fastest")
-
-
-needs_fused_kernels = pytest.mark.skipif(not acceleration.HAS_FUSED_LINEAR_RELU, reason="torch built without oneDNN")
-
-
-@needs_fused_kernels
-@pytest.mark.parametrize("squash_output", [False, True])
-@pytest.mark.parametrize("amp", [False, True])
-@pytest.mark.parametrize("input_grads", [(), (0,), (1,), (0, 1)])
-def test_fused_linear_relu_matches_the_layers(squash_output, amp, input_grads, monkeypatch):
-    # Two input blocks (as the critic's observations and actions), each with or without a gradient
-    th.manual_seed(0)
-    layers = nn.Sequential(*create_mlp(13, 5, [64, 32], nn.ReLU, squash_output=squash_output))
-    blocks = [th.randn(256, 9, requires_grad=0 in input_grads), th.randn(256, 4, requires_grad=1 in input_grads)]
-    results = []
-    for fused in (False, True):
-        layers.zero_grad(set_to_none=True)
-        for block in blocks:
-            block.grad = None
-        with autocast(blocks[0].device, amp):
-            assert fused_linear_relu_dtype(blocks[0]) == (th.bfloat16 if amp else th.float32)
-            output = mlp_forward(layers, *blocks) if fused else layers(th.cat(blocks, dim=1))
-            with th.no_grad():
-                no_grad_output = mlp_forward(layers, *blocks) if fused else layers(th.cat(blocks, dim=1))
-        output.float().square().sum().backward()
-        gradients = [p.grad for p in layers.parameters()] + [blocks[i].grad for i in input_grads]
-        assert all(g is not None and g.dtype == th.float32 for g in gradients)
-        assert all(block.grad is None for i, block in enumerate(blocks) if i not in input_grads)
-        results.append([output.float(), no_grad_output.float(), *gradients])
-    for reference, fused in zip(*results):
-        if amp:  # The same oneDNN kernels, up to bf16 rounding of the fused bias
-            th.testing.assert_close(fused, reference, rtol=2e-2, atol=2e-2 * reference.abs().max().item())
-        else:
-            th.testing.assert_close(fused, reference, rtol=1e-5, atol=1e-5)
-    assert fused_linear_relu_dtype(blocks[0].double()) is None  # only float32 and bf16 autocast fuse
-    monkeypatch.setattr(acceleration, "FUSE_LINEAR_RELU", False)
-    assert fused_linear_relu_dtype(blocks[0]) is None
-
-
-@needs_fused_kernels
-@pytest.mark.parametrize("dtype", [th.float32, th.bfloat16])
-def test_fused_kernel_operators(dtype):
-    # Schema, fake (meta) implementation and aliasing of the operators compiled code calls
-    x, weight, bias = th.randn(8, 5, dtype=dtype), th.randn(4, 5, dtype=dtype), th.randn(4, dtype=dtype)
-    th.library.opcheck(acceleration._linear_relu_op, (x, weight, bias))
-    output = acceleration._linear_relu_op(x, weight, bias)
-    for input_columns in ((0, 0), (0, 5), (2, 5)):
-        for weight_grad in (False, True):
-            args = (th.randn_like(output), x, weight, output, *input_columns, weight_grad)
-            th.library.opcheck(acceleration._linear_relu_backward_op, args)
 
 
 def test_bf16_and_fp32_losses_agree():
@@ -122,7 +63,7 @@ def test_train_makes_no_host_sync(monkeypatch):
     assert model._n_updates > 4
 
 
-def test_compile_failure_falls_back_to_eager_with_one_warning(monkeypatch):
+def test_compile_failure_falls_back_to_eager_with_one_warning_per_function(monkeypatch):
     def broken_compile(function, **kwargs):
         def fail(*args):
             raise RuntimeError("backend exploded")
@@ -134,8 +75,10 @@ def test_compile_failure_falls_back_to_eager_with_one_warning(monkeypatch):
         warnings.simplefilter("always")
         model = trained_model(compile=True)
         model.learn(100)
-    messages = [str(w.message) for w in caught if "torch.compile failed" in str(w.message)]
-    assert len(messages) == 1 and "backend exploded" in messages[0]
+    messages = sorted(str(w.message) for w in caught if "failed (RuntimeError: backend exploded)" in str(w.message))
+    # The functions that ran: each warns once, then runs eagerly (the deterministic policy is for action_noise)
+    names = ["the actor loss", "the critic loss", "the rollout policy"]
+    assert [message.split(" failed")[0] for message in messages] == [f"torch.compile of {name}" for name in names]
     assert not model._critic_loss_fn.is_compiled and not model._exploration_fn.is_compiled
     assert model._n_updates == 2 * 150
 
@@ -175,8 +118,8 @@ def test_compiled_training_matches_eager_losses(amp):
     assert compiled_loss.item() == pytest.approx(eager_loss.item(), rel=1e-3 if not amp else 2e-2)
     tolerance = dict(rel=1e-4, abs=1e-4) if not amp else dict(rel=2e-2, abs=1e-2)
     assert model._actor_loss_fn(data).item() == pytest.approx(model._actor_loss(data).item(), **tolerance)
-    if acceleration.HAS_FUSED_LINEAR_RELU:
-        # On CPU the compiled steps call the fused kernels' operators, forward and backward
+    if amp and fused.kernel_works(th.bfloat16):
+        # On CPU the compiled bf16 steps call the fused kernels' operators, forward and backward
         with th.profiler.profile(activities=[th.profiler.ProfilerActivity.CPU]) as profile:
             model.train(gradient_steps=2, batch_size=model.batch_size)
         events = {event.key for event in profile.key_averages()}

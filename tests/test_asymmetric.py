@@ -9,7 +9,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_fasttd3 import FastTD3
-from sb3_fasttd3.fasttd3.policies import resolve_observation_keys
+from sb3_fasttd3.common.policies import resolve_observation_keys
 
 SMALL = dict(batch_size=64, num_atoms=21, v_min=-1600.0, v_max=0.0, learning_starts=32, policy_kwargs=dict(net_arch=[32, 32]))
 

@@ -12,7 +12,7 @@ import pytest
 import torch as th
 from torch.utils import flop_counter
 
-from sb3_fasttd3.common import acceleration
+from sb3_fasttd3.common import fused
 
 BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
 
@@ -81,17 +81,16 @@ def test_update_throughput_times_every_mode_interleaved():
     assert list(measured) == modes
     assert all(samples > 0 and first_call > 0 for samples, first_call in measured.values())
     assert set(peaks) == {False, True} and all(peak > 0 for peak in peaks.values())
-    # The unfused mode switches the fused kernels off only while it is timed
-    assert acceleration.FUSE_LINEAR_RELU is True
 
 
-@pytest.mark.skipif(not acceleration.HAS_FUSED_LINEAR_RELU, reason="torch built without oneDNN")
+@pytest.mark.skipif(not fused.kernel_works(th.float32), reason="this torch build has no working fused kernel")
 def test_gradient_step_flops_count_the_matmuls_of_a_train_step():
     # Independent count: torch's FLOP counter over two gradient steps (two critic steps, one actor
     # step), with a formula for the fused Linear+ReLU kernel, which it does not know
     update_throughput = load_benchmark("update_throughput")
     config = update_throughput.Config("tiny", 7, 3, [16, 8], [32, 16], batch_size=64, num_atoms=11)
-    model = update_throughput.filled_model(config, th.device("cpu"), amp=False, compile=False)
+    # (The fused kernels compute the first layer's input gradient for the action columns only, as the count does)
+    model = update_throughput.filled_model(config, th.device("cpu"), amp=False, compile=False, fuse_linear_relu=True)
 
     def linear_pointwise_flops(x_shape, weight_shape, *args, **kwargs) -> int:
         return 2 * x_shape[0] * x_shape[1] * weight_shape[0]

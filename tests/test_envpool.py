@@ -96,7 +96,7 @@ def test_fasttd3_trains_asymmetric_on_the_t1_humanoid():
     )
     assert (model.policy.actor_keys, model.policy.critic_only_keys) == (["state"], ["privileged_state"])
     model.learn(200)
-    assert model._uses_tensor_step and model._n_updates == 2 * (200 - 40) // 4
+    assert model._env_stepper.uses_tensor_step and model._n_updates == 2 * (200 - 40) // 4
     assert model.actor.mu[0].in_features == 85 and model.critic.q_networks[0][0].in_features == 85 + 180 + 23
     action, _ = model.predict({"state": np.zeros(85, dtype=np.float32)}, deterministic=True)
     assert action.shape == (23,)

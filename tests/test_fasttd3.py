@@ -86,9 +86,8 @@ def test_paper_defaults():
     model = FastTD3("MlpPolicy", pendulum(n_envs=4))
     assert (model.batch_size, model.tau, model.gamma, model.gradient_steps, model.policy_delay) == (32768, 0.1, 0.99, 2, 2)
     assert (model.num_atoms, model.v_min, model.v_max, model.std_min, model.std_max) == (101, -250.0, 250.0, 0.001, 0.4)
-    # None is stored as given (SB3's load(**kwargs) relies on it) and resolved per env
-    assert model.buffer_size is None and model.resolved_buffer_size == 10240 * 4
-    assert model.learning_starts is None and model.resolved_learning_starts == 10 * 4
+    # None means per env, resolved once the number of envs is known
+    assert model.buffer_size == 10240 * 4 and model.learning_starts == 10 * 4
     assert [layer.out_features for layer in model.actor.mu if isinstance(layer, th.nn.Linear)] == [512, 256, 128, 1]
     for q_network in model.critic.q_networks:
         assert [layer.out_features for layer in q_network if isinstance(layer, th.nn.Linear)] == [1024, 512, 256, 101]
@@ -162,7 +161,7 @@ def test_noise_scales_are_redrawn_only_for_finished_envs():
     before = model.exploration_std.clone()
     assert th.all((before >= model.std_min) & (before <= model.std_max))
     dones = th.tensor([True, False, False, True, False, True])
-    model._update_per_env_state(th.zeros(6), dones)
+    model._on_episodes_end(dones)
     after = model.exploration_std
     assert th.equal(after[~dones], before[~dones])
     assert th.all(after[dones] != before[dones])
@@ -336,9 +335,9 @@ def test_variants_train(kwargs):
     "kwargs, message",
     [
         (dict(v_min=10.0, v_max=10.0), "v_min must be smaller than v_max"),
-        (dict(num_atoms=1), "num_atoms must be at least 2"),
-        (dict(std_min=0.5, std_max=0.1), "std_min <= std_max"),
-        (dict(n_steps=0), "n_steps must be at least 1"),
+        (dict(num_atoms=1), r"num_atoms must be an integer >= 2 \(got 1\)"),
+        (dict(std_min=0.5, std_max=0.1), "std_min must not exceed std_max"),
+        (dict(n_steps=0), r"n_steps must be an integer >= 1 \(got 0\)"),
     ],
 )
 def test_bad_hyperparameters_are_refused_before_the_env_is_made(kwargs, message):

@@ -57,6 +57,6 @@ def test_fasttd3_learns_on_playground_and_evaluates_batched(cheetah):
         seed=0,
     )
     model.learn(4 * 12)
-    assert model._uses_tensor_step and model._n_updates == 2 * (12 - 4)
+    assert model._env_stepper.uses_tensor_step and model._n_updates == 2 * (12 - 4)
     mean, _ = evaluate_batched(model, cheetah)
     assert np.isfinite(mean)

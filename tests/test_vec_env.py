@@ -69,7 +69,7 @@ def test_tensor_path_and_numpy_path_fill_the_same_buffer():
         model.learn(4 * 50)
         models.append(model)
     tensor_path, numpy_path = models
-    assert tensor_path._uses_tensor_step and not numpy_path._uses_tensor_step
+    assert tensor_path._env_stepper.uses_tensor_step and not numpy_path._env_stepper.uses_tensor_step
     for name in DeviceReplayBuffer._tensor_attributes:
         assert th.equal(getattr(tensor_path.replay_buffer, name), getattr(numpy_path.replay_buffer, name)), name
     assert th.equal(

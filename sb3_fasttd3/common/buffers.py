@@ -9,15 +9,15 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.preprocessing import get_action_dim
 
+from sb3_fasttd3.common.type_aliases import BOX_KEY, TensorObs
+from sb3_fasttd3.common.utils import to_device
+from sb3_fasttd3.common.vec_env import truncation_flags
+
 try:
     import psutil
 except ImportError:  # pragma: no cover - psutil is a dependency, this is only a fallback
     psutil = None
 
-# Key under which a (flat) Box observation is stored: the storage is a dict for every space
-_BOX_KEY = "observation"
-
-TensorObs = th.Tensor | dict[str, th.Tensor]
 
 
 class DeviceReplaySamples(NamedTuple):
@@ -41,7 +41,7 @@ def observation_shapes(observation_space: spaces.Space) -> dict[str, tuple[int, 
     """:return: The shape of every stored observation key."""
     if isinstance(observation_space, spaces.Dict):
         return {key: tuple(space.shape) for key, space in observation_space.spaces.items()}  # type: ignore[misc]
-    return {_BOX_KEY: tuple(observation_space.shape)}  # type: ignore[arg-type]
+    return {BOX_KEY: tuple(observation_space.shape)}  # type: ignore[arg-type]
 
 
 def nbytes_per_slot(observation_space: spaces.Space, action_space: spaces.Space) -> int:
@@ -60,6 +60,17 @@ def available_memory(device: th.device) -> int:
     return int(psutil.virtual_memory().available)
 
 
+def check_n_step_capacity(slots_per_env: int, n_envs: int, n_steps: int) -> None:
+    """
+    :raises ValueError: If an env's ring cannot hold an n-step window, its final observation and the latest observation
+    """
+    if slots_per_env < n_steps + 2:
+        raise ValueError(
+            f"buffer_size={slots_per_env * n_envs} gives {slots_per_env} slots per env for {n_envs} envs, "
+            f"but n_steps={n_steps} needs at least {n_steps + 2} per env (buffer_size >= {(n_steps + 2) * n_envs})"
+        )
+
+
 def check_buffer_size(
     buffer_size: int,
     n_envs: int,
@@ -72,15 +83,11 @@ def check_buffer_size(
     Refuse, before anything is allocated, a buffer too small for ``n_steps`` or larger than the
     free memory of its device.
 
-    :raises ValueError: If an env's ring cannot hold an n-step window, its final observation and the latest observation
+    :raises ValueError: If an env's ring is too small for ``n_steps`` (see :func:`check_n_step_capacity`)
     :raises MemoryError: With the requested and free bytes and the largest ``buffer_size`` that fits
     """
     slots_per_env = buffer_size // n_envs
-    if slots_per_env < n_steps + 2:
-        raise ValueError(
-            f"buffer_size={buffer_size} gives {slots_per_env} slots per env for {n_envs} envs, "
-            f"but n_steps={n_steps} needs at least {n_steps + 2} per env (buffer_size >= {(n_steps + 2) * n_envs})"
-        )
+    check_n_step_capacity(slots_per_env, n_envs, n_steps)
     slot_bytes = nbytes_per_slot(observation_space, action_space) * n_envs
     requested = slot_bytes * slots_per_env
     free = available_memory(device)
@@ -118,7 +125,7 @@ class DeviceReplayBuffer(ReplayBuffer):
     :param action_space: Action space (Box)
     :param device: Device where the data lives and batches are produced
     :param n_envs: Number of parallel environments
-    :param n_steps: Number of steps of the n-step return
+    :param n_steps: Number of steps of the n-step return (at least 1; see :meth:`set_n_step_return`)
     :param gamma: Discount factor of the n-step return
     :param optimize_memory_usage: Not supported (the layout already stores each observation once)
     :param handle_timeout_termination: Must be True: truncations always bootstrap
@@ -154,11 +161,9 @@ class DeviceReplayBuffer(ReplayBuffer):
             )
         self.optimize_memory_usage = False
         self.handle_timeout_termination = True
+        check_buffer_size(buffer_size, n_envs, n_steps, observation_space, action_space, self.device)
         # Slots per env, as SB3's ReplayBuffer.buffer_size
         self.buffer_size = buffer_size // n_envs
-        if n_steps < 1:
-            raise ValueError(f"n_steps must be at least 1, got {n_steps}")
-        check_buffer_size(buffer_size, n_envs, n_steps, observation_space, action_space, self.device)
         self.n_steps = n_steps
         self.gamma = gamma
         self.obs_shapes = observation_shapes(observation_space)
@@ -235,11 +240,11 @@ class DeviceReplayBuffer(ReplayBuffer):
     ) -> None:
         """SB3's ``ReplayBuffer.add``: ``next_obs`` holds the terminal observation of finished envs and
         ``infos[i]["TimeLimit.truncated"]`` tells truncation from termination."""
-        truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=bool)
         done = np.asarray(done, dtype=bool)
+        truncated = truncation_flags(done, infos)
         self.store(
-            self._to_tensor_obs(obs),
-            self._to_tensor_obs(next_obs),
+            to_device(obs, self.device),
+            to_device(next_obs, self.device),
             th.as_tensor(np.asarray(action).reshape(self.n_envs, self.action_dim), device=self.device),
             th.as_tensor(np.asarray(reward), device=self.device),
             th.as_tensor(done & ~truncated, device=self.device),
@@ -259,6 +264,16 @@ class DeviceReplayBuffer(ReplayBuffer):
         previous = (self._head - 1) % self.buffer_size
         self.dones[envs, previous] |= open_episode
         self.final_slots[envs, self._head] |= open_episode
+
+    def set_n_step_return(self, n_steps: int, gamma: float) -> None:
+        """
+        Compute the returns of later samples over ``n_steps`` steps discounted by ``gamma`` (they
+        are computed at sample time, so a model loaded with other settings can keep its buffer).
+
+        :raises ValueError: If the rings are too small for ``n_steps``
+        """
+        check_n_step_capacity(self.buffer_size, self.n_envs, n_steps)
+        self.n_steps, self.gamma = n_steps, gamma
 
     def reset(self) -> None:
         super().reset()
@@ -349,15 +364,10 @@ class DeviceReplayBuffer(ReplayBuffer):
     # ------------------------------------------------------------------ conversions
 
     def _as_dict(self, obs: TensorObs) -> dict[str, th.Tensor]:
-        return obs if isinstance(obs, dict) else {_BOX_KEY: obs}
+        return obs if isinstance(obs, dict) else {BOX_KEY: obs}
 
     def _from_dict(self, obs: dict[str, th.Tensor]) -> TensorObs:
-        return obs if self._is_dict else obs[_BOX_KEY]
-
-    def _to_tensor_obs(self, obs: np.ndarray | dict[str, np.ndarray]) -> TensorObs:
-        if isinstance(obs, dict):
-            return {key: th.as_tensor(np.asarray(value), device=self.device) for key, value in obs.items()}
-        return th.as_tensor(np.asarray(obs), device=self.device)
+        return obs if self._is_dict else obs[BOX_KEY]
 
     def to(self, device: th.device | str) -> "DeviceReplayBuffer":
         """Move the stored data to another device (in place)."""

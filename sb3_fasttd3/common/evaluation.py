@@ -6,6 +6,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_fasttd3.common.utils import to_device
 from sb3_fasttd3.common.vec_env import has_tensor_step
 
 
@@ -36,10 +37,7 @@ def evaluate_batched(model: BaseAlgorithm, env: VecEnv, n_eval_episodes: int | N
     finished = th.zeros(env.num_envs, dtype=th.bool, device=returns.device)
     with th.no_grad():
         while int(finished.sum()) < n_eval_episodes:
-            device_obs = (
-                obs.to(policy.device) if isinstance(obs, th.Tensor) else {k: v.to(policy.device) for k, v in obs.items()}
-            )
-            actions = policy.unscale_action_tensor(policy._predict(device_obs, deterministic=True))  # type: ignore[attr-defined]
+            actions = policy.unscale_action_tensor(policy._predict(to_device(obs, policy.device), deterministic=True))  # type: ignore[attr-defined]
             step = env.step_tensors(actions)  # type: ignore[attr-defined]
             ended = (step.terminations | step.truncations) & ~finished
             returns = th.where(ended, step.episode_returns, returns)

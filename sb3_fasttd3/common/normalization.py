@@ -2,7 +2,12 @@
 are saved with the model's state dicts."""
 
 import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
+
+from sb3_fasttd3.common.type_aliases import BOX_KEY
 
 
 class RunningNormalizer(nn.Module):
@@ -95,3 +100,46 @@ class RewardScaler(nn.Module):
 
     def forward(self, rewards: th.Tensor) -> th.Tensor:
         return rewards * self.scale()
+
+
+class ObservationNormalizer(nn.Module):
+    """
+    SB3's preprocessing of observations (float Box values, one-hot Discrete and MultiDiscrete,
+    float MultiBinary) followed by a :class:`RunningNormalizer` for each Box part: the networks'
+    inputs, before their features extractors. One-hot and binary parts are already in [0, 1] and
+    are not standardised (a rare category would be blown up).
+
+    :param observation_space: The observation space: a Box, Discrete, MultiDiscrete or MultiBinary
+        space, or a Dict of them
+    :param normalize: Standardise the Box parts with running statistics (else preprocessing only)
+    """
+
+    def __init__(self, observation_space: spaces.Space, normalize: bool = True):
+        super().__init__()
+        self.observation_space = observation_space
+        parts = observation_space.spaces if isinstance(observation_space, spaces.Dict) else {BOX_KEY: observation_space}
+        self.normalizers = nn.ModuleDict(
+            {key: RunningNormalizer(space.shape) for key, space in parts.items() if normalize and isinstance(space, spaces.Box)}
+        )
+
+    def _normalize(self, key: str, value: th.Tensor, dtype: th.dtype) -> th.Tensor:
+        return self.normalizers[key](value, dtype) if key in self.normalizers else value.to(dtype)
+
+    def forward(self, obs: PyTorchObs, dtype: th.dtype = th.float32) -> PyTorchObs:
+        """
+        :param obs: Raw observations (a Dict observation may lack keys, e.g. critic-only ones at deployment)
+        :param dtype: Dtype of the result (bf16 for the networks under bf16 autocast: rounded once, here)
+        :return: The preprocessed, normalised observations
+        """
+        obs = preprocess_obs(obs, self.observation_space, normalize_images=False)
+        if isinstance(obs, dict):
+            return {key: self._normalize(key, value, dtype) for key, value in obs.items()}
+        return self._normalize(BOX_KEY, obs, dtype)
+
+    @th.no_grad()
+    def update(self, obs: PyTorchObs) -> None:
+        """Merge a batch of raw observations into the running statistics."""
+        obs = preprocess_obs(obs, self.observation_space, normalize_images=False)
+        parts = obs if isinstance(obs, dict) else {BOX_KEY: obs}
+        for key, normalizer in self.normalizers.items():
+            normalizer.update(parts[key])

@@ -1,6 +1,15 @@
 """Small helpers shared by the algorithms."""
 
+import contextlib
 import math
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from sb3_fasttd3.common.type_aliases import TensorObs
 
 
 class CosineSchedule:
@@ -23,3 +32,56 @@ class CosineSchedule:
 
     def __repr__(self) -> str:
         return f"CosineSchedule({self.initial_value}, {self.final_value})"
+
+
+def to_device(obs: np.ndarray | th.Tensor | dict[str, Any], device: th.device, dtype: th.dtype = th.float32) -> TensorObs:
+    """
+    :param obs: Observations: numpy arrays or tensors, or a dict of them
+    :param device: Where the result lives
+    :param dtype: Its dtype
+    :return: The observations as tensors of ``dtype`` on ``device`` (no copy where they already are)
+    """
+    if isinstance(obs, dict):
+        return {key: th.as_tensor(value, dtype=dtype, device=device) for key, value in obs.items()}
+    return th.as_tensor(obs, dtype=dtype, device=device)
+
+
+@contextlib.contextmanager
+def frozen(module: nn.Module) -> Iterator[None]:
+    """
+    Within the block, ``module``'s parameters need no gradient: a loss can be differentiated
+    through the module without computing its weight gradients (the actor loss through the critic).
+    """
+    module.requires_grad_(False)
+    try:
+        yield
+    finally:
+        module.requires_grad_(True)
+
+
+class DeviceMeans:
+    """
+    Means of named training statistics, accumulated on the device without a host
+    synchronisation and read once per log dump.
+    """
+
+    def __init__(self) -> None:
+        self._sums: dict[str, th.Tensor] = {}
+        self._counts: dict[str, int] = {}
+
+    def add(self, **values: th.Tensor) -> None:
+        """Add one value (a 0-d tensor) to each named statistic."""
+        for name, value in values.items():
+            value = value.detach()
+            self._sums[name] = self._sums[name] + value if name in self._sums else value.clone()
+            self._counts[name] = self._counts.get(name, 0) + 1
+
+    def pop(self) -> dict[str, float]:
+        """:return: The mean of every statistic since the last call (one host transfer), then starts anew."""
+        names = list(self._sums)
+        if not names:
+            return {}
+        sums = th.stack([self._sums[name].float() for name in names]).tolist()
+        self._sums.clear()
+        counts, self._counts = self._counts, {}
+        return {name: total / counts[name] for name, total in zip(names, sums)}

@@ -18,7 +18,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-TensorObs = th.Tensor | dict[str, th.Tensor]
+from sb3_fasttd3.common.type_aliases import TensorObs
 
 
 class TensorStep(NamedTuple):
@@ -48,6 +48,11 @@ def has_tensor_step(env: VecEnv) -> bool:
     ``VecNormalize``) must not be bypassed through its inner env's ``step_tensors``.
     """
     return callable(getattr(type(env), "step_tensors", None))
+
+
+def truncation_flags(dones: np.ndarray, infos: list[dict[str, Any]]) -> np.ndarray:
+    """:return: Which of the finished envs of an SB3 VecEnv step were truncated (``info["TimeLimit.truncated"]``)."""
+    return np.array([bool(done) and info.get("TimeLimit.truncated", False) for done, info in zip(dones, infos)], dtype=bool)
 
 
 def to_numpy(obs: TensorObs) -> np.ndarray | dict[str, np.ndarray]:

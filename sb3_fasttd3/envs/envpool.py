@@ -15,7 +15,9 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from sb3_fasttd3.common.vec_env import TensorObs, TensorVecEnv
+from sb3_fasttd3.common.type_aliases import TensorObs
+from sb3_fasttd3.common.utils import to_device
+from sb3_fasttd3.common.vec_env import TensorVecEnv
 
 INSTALL_HINT = "EnvPool is not installed: pip install 'sb3-fasttd3[envpool]' (EnvPool 1.2.5 ships its assets in its wheels)"
 
@@ -45,15 +47,10 @@ class EnvPoolVecEnv(TensorVecEnv):
         super().__init__(num_envs, _float32_space(pool.observation_space), _float32_space(pool.action_space), device)
         self._all_ids = np.arange(num_envs, dtype=np.int32)
 
-    def _to_tensor(self, obs: Any) -> TensorObs:
-        if isinstance(obs, dict):
-            return {key: th.as_tensor(value, dtype=th.float32, device=self.tensor_device) for key, value in obs.items()}
-        return th.as_tensor(obs, dtype=th.float32, device=self.tensor_device)
-
     def _reset_tensors(self, seed: int | None) -> TensorObs:
         # EnvPool is seeded when the pool is made (make_envpool_env(seed=...)); a later seed cannot be applied
         obs, _ = self.pool.reset()
-        return self._to_tensor(obs)
+        return to_device(obs, self.tensor_device)
 
     def _step_tensors(self, actions: th.Tensor) -> tuple[TensorObs, th.Tensor, th.Tensor, th.Tensor, TensorObs]:
         raw_actions = actions.detach().cpu().numpy().astype(self._action_dtype)
@@ -75,11 +72,11 @@ class EnvPoolVecEnv(TensorVecEnv):
         truncations = truncations & ~terminations
         device = self.tensor_device
         return (
-            self._to_tensor(obs),
-            th.as_tensor(rewards, dtype=th.float32, device=device),
-            th.as_tensor(terminations, dtype=th.bool, device=device),
-            th.as_tensor(truncations, dtype=th.bool, device=device),
-            self._to_tensor(final_obs),
+            to_device(obs, device),
+            to_device(rewards, device),
+            to_device(terminations, device, th.bool),
+            to_device(truncations, device, th.bool),
+            to_device(final_obs, device),
         )
 
     def close(self) -> None:

@@ -17,7 +17,8 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from sb3_fasttd3.common.vec_env import TensorObs, TensorVecEnv
+from sb3_fasttd3.common.type_aliases import TensorObs
+from sb3_fasttd3.common.vec_env import TensorVecEnv
 
 INSTALL_HINT = "MuJoCo Playground is not installed: pip install 'sb3-fasttd3[playground]' (PyPI package 'playground', JAX)"
 

@@ -10,22 +10,20 @@ or ``--env playground/CheetahRun`` make the zoo create one batched VecEnv of ``n
 :func:`~sb3_fasttd3.envs.playground.make_playground_env`) instead of ``n_envs`` gymnasium envs.
 """
 
-import importlib
 import inspect
 import sys
-from pathlib import Path
 from typing import Any, NamedTuple
+
+from sb3_fasttd3 import hyperparams
+from sb3_fasttd3.envs import make_envpool_env, make_playground_env
 
 ALGO_NAME = "fasttd3"
 #: The tuned hyperparameters, used when no ``-conf`` file is given
-HYPERPARAMS_FILE = Path(__file__).resolve().parent.parent / "hyperparams" / "fasttd3.yml"
+HYPERPARAMS_FILE = hyperparams.path("fasttd3.yml")
 #: The paper-scale (GPU) entries, also ``-conf sb3_fasttd3.hyperparams.gpu``
-GPU_HYPERPARAMS_FILE = HYPERPARAMS_FILE.with_name("fasttd3_gpu.yml")
-#: Env-id prefix -> the function that makes a batched VecEnv of that backend
-BACKENDS = {
-    "envpool": "sb3_fasttd3.envs.envpool:make_envpool_env",
-    "playground": "sb3_fasttd3.envs.playground:make_playground_env",
-}
+GPU_HYPERPARAMS_FILE = hyperparams.path("fasttd3_gpu.yml")
+#: Env-id prefix -> the function that makes a batched VecEnv of that backend (which imports it when called)
+BACKENDS = {"envpool": make_envpool_env, "playground": make_playground_env}
 
 
 class TunedEntry(NamedTuple):
@@ -44,12 +42,10 @@ def tuned_hyperparameters(env_id: str, gpu: bool = False) -> TunedEntry:
 
     :raises KeyError: If the file has no entry for ``env_id``, listing the ones it has
     """
-    import yaml
     from torch import nn
 
     path = GPU_HYPERPARAMS_FILE if gpu else HYPERPARAMS_FILE
-    with open(path) as file:
-        entries = yaml.safe_load(file)
+    entries = hyperparams.load(path.name)
     if env_id not in entries:
         raise KeyError(f"No FastTD3 hyperparameters for {env_id!r} in {path}; entries: {sorted(entries)}")
     kwargs = dict(entries[env_id])
@@ -68,8 +64,7 @@ def backend_task(env_id: str) -> tuple[str, str] | None:
 def make_backend_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None):
     """One batched VecEnv of ``n_envs`` envs for a prefixed env id (see :data:`BACKENDS`)."""
     backend, task = backend_task(env_id)  # type: ignore[misc]
-    module, function = BACKENDS[backend].split(":")
-    return getattr(importlib.import_module(module), function)(task, n_envs=n_envs, seed=seed, **(env_kwargs or {}))
+    return BACKENDS[backend](task, n_envs=n_envs, seed=seed, **(env_kwargs or {}))
 
 
 def _batched_backend_only(**kwargs):

@@ -1,0 +1,21 @@
+"""RL Zoo hyperparameter files of this package (installed as ``sb3_fasttd3.hyperparams``).
+
+``fasttd3.yml``: CPU-tuned entries, the default of ``--algo fasttd3``; ``fasttd3_gpu.yml``: the
+paper-scale entries, also ``-conf sb3_fasttd3.hyperparams.gpu``.
+"""
+
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+
+def path(name: str) -> Path:
+    """:return: The path of the shipped file ``name`` (e.g. ``"fasttd3.yml"``)."""
+    return Path(str(files(__name__).joinpath(name)))
+
+
+def load(name: str) -> dict[str, Any]:
+    """:return: The entries of the shipped file ``name``, by env id."""
+    import yaml
+
+    return yaml.safe_load(path(name).read_text())
