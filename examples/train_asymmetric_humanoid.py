@@ -14,6 +14,7 @@ from pathlib import Path
 import torch as th
 
 from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.common.callbacks import ProgressLogCallback
 from sb3_fasttd3.common.evaluation import evaluate_batched
 from sb3_fasttd3.zoo import make_backend_env, tuned_hyperparameters
 
@@ -33,10 +34,10 @@ def main() -> None:
     entry = tuned_hyperparameters(env_id, gpu=args.backend == "playground")
     timesteps = args.timesteps or entry.n_timesteps
     env = make_backend_env(env_id, entry.n_envs, seed=args.seed)
-    model = FastTD3(entry.policy, env, seed=args.seed, device=args.device, verbose=1, **entry.kwargs)
+    model = FastTD3(entry.policy, env, seed=args.seed, device=args.device, **entry.kwargs)
     print(f"actor keys {model.policy.actor_keys}, critic-only keys {model.policy.critic_only_keys}, device {model.device}")
     start = time.perf_counter()
-    model.learn(timesteps, log_interval=4 * entry.n_envs)
+    model.learn(timesteps, callback=ProgressLogCallback(interval_seconds=60), progress_bar=True)
     minutes = (time.perf_counter() - start) / 60
     model.save(args.save_path)
 

@@ -47,6 +47,13 @@ def test_key_resolution():
     assert resolve_observation_keys(space("state", "privileged_state"), None, None) == (["state"], ["privileged_state"])
     assert resolve_observation_keys(space("policy", "critic"), None, None) == (["policy"], ["critic"])
     assert resolve_observation_keys(space("a", "b"), None, None) == (["a", "b"], [])  # symmetric
+    # A convention applies only when its whole pair is present; the other keys feed both networks
+    assert resolve_observation_keys(space("goal", "state"), None, None) == (["goal", "state"], [])
+    assert resolve_observation_keys(space("critic", "command"), None, None) == (["command", "critic"], [])
+    assert resolve_observation_keys(space("goal", "privileged_state", "state"), None, None) == (
+        ["goal", "state"],
+        ["privileged_state"],
+    )
     assert resolve_observation_keys(space("a", "b", "c"), ["a"], None) == (["a"], ["b", "c"])
     assert resolve_observation_keys(space("a", "b", "c"), None, ["c"]) == (["a", "b"], ["c"])
     with pytest.raises(ValueError, match=r"\['nope'\] are not in the observation space"):
@@ -65,7 +72,8 @@ def test_actor_never_sees_critic_only_keys():
     model.learn(200)
     # Inputs: the actor reads 3 features, the critic 3 + 3 (+1 action)
     assert model.actor.mu[0].in_features == 3 and model.critic.q_networks[0][0].in_features == 7
-    assert model.policy.critic_obs_normalizer.count > 0
+    # Each key has its own running statistics
+    assert all(model.policy.obs_normalizer.normalizers[key].count > 0 for key in ("state", "privileged_state"))
     obs = {"state": np.random.randn(16, 3).astype(np.float32), "privileged_state": np.random.randn(16, 3).astype(np.float32)}
     actions, _ = model.predict(obs, deterministic=True)
     perturbed = {"state": obs["state"], "privileged_state": obs["privileged_state"] * 100 + 7}
@@ -75,8 +83,8 @@ def test_actor_never_sees_critic_only_keys():
     # ...while the critic does depend on it
     obs_tensor = {key: th.as_tensor(value) for key, value in obs.items()}
     perturbed_tensor = {key: th.as_tensor(value) for key, value in perturbed.items()}
-    q = model.critic.q_values(model.policy.network_inputs(obs_tensor)[1], th.as_tensor(actions) / 2)
-    q_perturbed = model.critic.q_values(model.policy.network_inputs(perturbed_tensor)[1], th.as_tensor(actions) / 2)
+    q = model.critic.q_values(model.policy.obs_normalizer(obs_tensor), th.as_tensor(actions) / 2)
+    q_perturbed = model.critic.q_values(model.policy.obs_normalizer(perturbed_tensor), th.as_tensor(actions) / 2)
     assert not th.allclose(q, q_perturbed)
 
 
@@ -99,7 +107,7 @@ def test_symmetric_dict_observations():
 
     model = FastTD3("MultiInputPolicy", make_vec_env(env_fn, n_envs=2, seed=0), seed=0, **SMALL)
     assert model.policy.actor_keys == ["angle", "velocity"] and model.policy.critic_only_keys == []
-    assert model.policy.critic_obs_normalizer is None
+    assert set(model.policy.obs_normalizer.normalizers) == {"angle", "velocity"}
     model.learn(100)
     assert model.predict({"angle": np.zeros(2, np.float32), "velocity": np.zeros(1, np.float32)})[0].shape == (1,)
 

@@ -190,7 +190,10 @@ def test_save_load_round_trip_is_exact(tmp_path):
     assert_same_state(model.policy.state_dict(), loaded.policy.state_dict())
     assert th.equal(model.exploration_std, loaded.exploration_std)
     assert th.equal(model.discounted_returns, loaded.discounted_returns)
-    assert th.equal(model.policy.obs_normalizer.count, loaded.policy.obs_normalizer.count)
+    normalizers = model.policy.obs_normalizer.normalizers, loaded.policy.obs_normalizer.normalizers
+    assert normalizers[0]["observation"].count > 0 and th.equal(
+        normalizers[0]["observation"].count, normalizers[1]["observation"].count
+    )
     for name in ("num_timesteps", "_n_updates", "_episode_num", "buffer_size", "learning_starts", "batch_size", "v_min"):
         assert getattr(model, name) == getattr(loaded, name), name
     obs = np.random.randn(10, 3).astype(np.float32)

@@ -19,7 +19,6 @@ except ImportError:  # pragma: no cover - psutil is a dependency, this is only a
     psutil = None
 
 
-
 class DeviceReplaySamples(NamedTuple):
     """A batch drawn from :class:`DeviceReplayBuffer`; ``batch = n_envs * (batch_size // n_envs)``."""
 
@@ -58,6 +57,15 @@ def available_memory(device: th.device) -> int:
     if psutil is None:  # pragma: no cover
         return 2**63 - 1
     return int(psutil.virtual_memory().available)
+
+
+def check_timeout_handling(handle_timeout_termination: bool) -> None:
+    """:raises ValueError: For ``handle_timeout_termination=False`` (SB3's option to treat time limits as terminations)."""
+    if handle_timeout_termination is not True:
+        raise ValueError(
+            f"handle_timeout_termination={handle_timeout_termination!r} is not supported: the device replay buffer "
+            "always bootstraps truncated episodes from their true final observation"
+        )
 
 
 def check_n_step_capacity(slots_per_env: int, n_envs: int, n_steps: int) -> None:
@@ -127,7 +135,8 @@ class DeviceReplayBuffer(ReplayBuffer):
     :param n_envs: Number of parallel environments
     :param n_steps: Number of steps of the n-step return (at least 1; see :meth:`set_n_step_return`)
     :param gamma: Discount factor of the n-step return
-    :param optimize_memory_usage: Not supported (the layout already stores each observation once)
+    :param optimize_memory_usage: Accepted for SB3's API, either value: the layout always stores
+        each observation once
     :param handle_timeout_termination: Must be True: truncations always bootstrap
     """
 
@@ -154,12 +163,8 @@ class DeviceReplayBuffer(ReplayBuffer):
     ):
         # ReplayBuffer.__init__ would allocate numpy arrays: only the base bookkeeping is reused
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
-        if optimize_memory_usage or not handle_timeout_termination:
-            raise ValueError(
-                "DeviceReplayBuffer stores each observation once and always bootstraps truncated episodes: "
-                "optimize_memory_usage=True and handle_timeout_termination=False are not supported"
-            )
-        self.optimize_memory_usage = False
+        check_timeout_handling(handle_timeout_termination)
+        self.optimize_memory_usage = optimize_memory_usage
         self.handle_timeout_termination = True
         check_buffer_size(buffer_size, n_envs, n_steps, observation_space, action_space, self.device)
         # Slots per env, as SB3's ReplayBuffer.buffer_size

@@ -119,7 +119,11 @@ class ObservationNormalizer(nn.Module):
         self.observation_space = observation_space
         parts = observation_space.spaces if isinstance(observation_space, spaces.Dict) else {BOX_KEY: observation_space}
         self.normalizers = nn.ModuleDict(
-            {key: RunningNormalizer(space.shape) for key, space in parts.items() if normalize and isinstance(space, spaces.Box)}
+            {
+                key: RunningNormalizer(space.shape)
+                for key, space in parts.items()
+                if normalize and isinstance(space, spaces.Box)
+            }
         )
 
     def _normalize(self, key: str, value: th.Tensor, dtype: th.dtype) -> th.Tensor:

@@ -14,10 +14,9 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.save_util import open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TrainFreq, TrainFrequencyUnit
-from stable_baselines3.common.utils import FloatSchedule, should_collect_more_steps
+from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, should_collect_more_steps
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_fasttd3.common.acceleration import CompiledFunction, resolve_amp, resolve_compile_mode
@@ -27,6 +26,7 @@ from sb3_fasttd3.common.policies import FastPolicy
 from sb3_fasttd3.common.rollout import VecEnvStepper, check_finite
 from sb3_fasttd3.common.type_aliases import TensorObs
 from sb3_fasttd3.common.utils import CosineSchedule, DeviceMeans, to_device
+from sb3_fasttd3.common.validation import check_spaces
 from sb3_fasttd3.version import __version__
 
 SelfFastOffPolicyAlgorithm = TypeVar("SelfFastOffPolicyAlgorithm", bound="FastOffPolicyAlgorithm")
@@ -68,6 +68,9 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         train_freq: int | tuple[int, str],
         gradient_steps: int,
         action_noise: ActionNoise | None,
+        replay_buffer_class: type[DeviceReplayBuffer] | None,
+        replay_buffer_kwargs: dict[str, Any] | None,
+        optimize_memory_usage: bool,
         n_steps: int,
         num_atoms: int,
         v_min: float,
@@ -83,28 +86,38 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         seed: int | None,
         device: th.device | str,
     ):
-        super().__init__(
-            policy,
-            env,
-            learning_rate,
-            buffer_size,  # type: ignore[arg-type]
-            learning_starts,  # type: ignore[arg-type]
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            action_noise=action_noise,
-            n_steps=n_steps,
-            policy_kwargs=policy_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            sde_support=False,
-            support_multi_env=True,
-        )
+        try:
+            super().__init__(
+                policy,
+                env,
+                learning_rate,
+                buffer_size,  # type: ignore[arg-type]
+                learning_starts,  # type: ignore[arg-type]
+                batch_size,
+                tau,
+                gamma,
+                train_freq,
+                gradient_steps,
+                action_noise=action_noise,
+                replay_buffer_class=replay_buffer_class,
+                replay_buffer_kwargs=replay_buffer_kwargs,
+                optimize_memory_usage=optimize_memory_usage,
+                n_steps=n_steps,
+                policy_kwargs=policy_kwargs,
+                stats_window_size=stats_window_size,
+                tensorboard_log=tensorboard_log,
+                verbose=verbose,
+                device=device,
+                seed=seed,
+                sde_support=False,
+                support_multi_env=True,
+                supported_action_spaces=(spaces.Box,),
+            )
+        except AssertionError:
+            # SB3's check of the supported action spaces, reworded
+            if hasattr(self, "action_space") and not isinstance(self.action_space, spaces.Box):
+                check_spaces(type(self).__name__, self.observation_space, self.action_space)
+            raise
         self.num_atoms = num_atoms
         self.v_min = v_min
         self.v_max = v_max
@@ -116,31 +129,10 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._fasttd3_version = __version__
         self._last_obs_tensor: TensorObs | None = None
         if self.env is not None:
-            self._check_spaces()
+            check_spaces(type(self).__name__, self.observation_space, self.action_space)
             self._resolve_per_env_defaults()
 
     # ------------------------------------------------------------------ setup
-
-    def _check_spaces(self) -> None:
-        """Refuse spaces these algorithms cannot train on."""
-        if not isinstance(self.action_space, spaces.Box):
-            raise ValueError(f"{type(self).__name__} needs a continuous (Box) action space, got {self.action_space}")
-        obs_spaces = (
-            self.observation_space.spaces
-            if isinstance(self.observation_space, spaces.Dict)
-            else {"observation": self.observation_space}
-        )
-        for key, space in obs_spaces.items():
-            if is_image_space(space, check_channels=False):
-                raise ValueError(
-                    f"Image observations are not supported yet by {type(self).__name__} ({key!r}: {space}); "
-                    "use a flat (1-D) Box observation, e.g. features from a pre-trained encoder"
-                )
-            if not isinstance(space, spaces.Box) or len(space.shape) != 1:
-                raise ValueError(
-                    f"{type(self).__name__} needs flat (1-D) Box observations, got {key!r}: {space}; "
-                    "flatten it first, e.g. with gymnasium.wrappers.FlattenObservation"
-                )
 
     def _check_sizes(self) -> None:
         """Refuse a batch smaller than the number of envs and a buffer too small or too large, before allocating."""
@@ -188,6 +180,8 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             normalize_obs=self.normalize_obs,
             **policy_kwargs,
         ).to(self.device)
+        if self.verbose >= 1 and isinstance(self.observation_space, spaces.Dict):
+            print(f"{type(self).__name__}: {self.policy.describe_keys()}")
         self._create_aliases()
         self.reward_scaler = RewardScaler(min(abs(self.v_min), abs(self.v_max))).to(self.device)
         self._setup_exploration()
@@ -207,6 +201,11 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self.critic_target = self.policy.critic_target
         self._critic_params = list(self.critic.parameters())
         self._critic_target_params = list(self.critic_target.parameters())
+        # What the critic loss trains (not a features extractor shared with the actor)
+        self._critic_trained_params = [p for group in self.critic.optimizer.param_groups for p in group["params"]]
+        # Running statistics of normalisation layers in custom features extractors: copied, as SB3's TD3 does
+        self._critic_batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
+        self._critic_target_batch_norm_stats = get_parameters_by_name(self.critic_target, ["running_"])
 
     def _setup_exploration(self) -> None:
         """Create the algorithm's per-env exploration state (called right after the policy is built)."""
@@ -235,7 +234,8 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         envs_reset = reset_num_timesteps or self._last_obs is None
         if self.replay_buffer is None:
             self._check_sizes()
-            self.replay_buffer = DeviceReplayBuffer(
+            buffer_class = self.replay_buffer_class or DeviceReplayBuffer
+            self.replay_buffer = buffer_class(
                 self.buffer_size,
                 self.observation_space,
                 self.action_space,
@@ -243,6 +243,8 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
                 n_envs=self.n_envs,
                 n_steps=self.n_steps,
                 gamma=self.gamma,
+                optimize_memory_usage=self.optimize_memory_usage,
+                **self.replay_buffer_kwargs,
             )
         # n-step returns are computed at sample time, so these may change between runs
         self.replay_buffer.set_n_step_return(self.n_steps, self.gamma)
@@ -355,9 +357,15 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
 
     # ------------------------------------------------------------------ training
 
-    def _polyak_update_critic_target(self) -> None:
-        """Move the critic targets toward the critics by ``tau`` (one fused kernel for all parameters)."""
+    def _update_critic_target(self) -> None:
+        """
+        Move the critic targets toward the critics by ``tau`` (one fused kernel for all parameters),
+        and copy the critics' normalisation-layer statistics, if any, as SB3's TD3 does (called after
+        the last forward pass of a gradient step, which updates those statistics).
+        """
         th._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)
+        if self._critic_batch_norm_stats:
+            th._foreach_copy_(self._critic_target_batch_norm_stats, self._critic_batch_norm_stats)
 
     def dump_logs(self) -> None:
         # Training statistics accumulate on the device and are read once per log dump
@@ -375,6 +383,9 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             "critic_target",
             "_critic_params",
             "_critic_target_params",
+            "_critic_trained_params",
+            "_critic_batch_norm_stats",
+            "_critic_target_batch_norm_stats",
             "_train_stats",
             "_last_obs_tensor",
             "_use_amp",

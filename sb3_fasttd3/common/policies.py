@@ -1,38 +1,45 @@
 """The twin C51 critic and the policy base that FastTD3 and FastSAC share (normalisers, critic, target, keys)."""
 
+from collections import OrderedDict
 from typing import Any
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.policies import BaseModel, BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.torch_layers import create_mlp, get_actor_critic_arch
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp, get_actor_critic_arch
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_fasttd3.common.distributional import expectation, make_support
 from sb3_fasttd3.common.fused import fused_dtypes, mlp_forward
-from sb3_fasttd3.common.normalization import RunningNormalizer
+from sb3_fasttd3.common.normalization import ObservationNormalizer
 
 DEFAULT_NET_ARCH = {"pi": [512, 256, 128], "qf": [1024, 512, 256]}
-#: (actor keys, critic-only keys) of the asymmetric Dict observations of common simulators:
+#: (actor key, critic-only key) pairs of the asymmetric Dict observations of common simulators:
 #: MuJoCo Playground and EnvPool's Playground ports, then IsaacLab
-ASYMMETRIC_KEY_CONVENTIONS = ((("state",), ("privileged_state",)), (("policy",), ("critic",)))
+ASYMMETRIC_KEY_CONVENTIONS = (("state", "privileged_state"), ("policy", "critic"))
 
 
-class DistributionalCritic(nn.Module):
+class DistributionalCritic(BaseModel):
     """
-    ``n_critics`` independent C51 critics ("twins"): each maps ``(obs, action)`` to logits over
-    the fixed support ``linspace(v_min, v_max, num_atoms)``.
+    ``n_critics`` independent C51 critics ("twins"): each maps ``(features(obs), action)`` to logits
+    over the fixed support ``linspace(v_min, v_max, num_atoms)``. Unlike SB3's critics, it takes
+    observations already preprocessed and normalised (by the policy's :class:`ObservationNormalizer`,
+    once for all networks).
 
-    :param input_dim: Size of the critic observation plus the action
+    :param observation_space: The observation space (its critic keys are read)
+    :param action_space: The action space
     :param net_arch: Hidden layer sizes
+    :param features_extractor: Network to extract features from the critic's observation keys
+    :param features_dim: Number of features
     :param activation_fn: Activation after each hidden layer
     :param num_atoms: Number of atoms of the support
     :param v_min: Smallest value of the support
     :param v_max: Largest value of the support
     :param n_critics: Number of independent critics
+    :param share_features_extractor: Whether the features extractor is the actor's (then the critic
+        loss does not train it, as in SB3's TD3)
     :param fused: Dtypes in which Linear+ReLU layers run fused (see :func:`~sb3_fasttd3.common.fused.fused_dtypes`)
     """
 
@@ -40,32 +47,57 @@ class DistributionalCritic(nn.Module):
 
     def __init__(
         self,
-        input_dim: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
         net_arch: list[int],
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
         activation_fn: type[nn.Module],
         num_atoms: int,
         v_min: float,
         v_max: float,
         n_critics: int = 2,
+        share_features_extractor: bool = False,
         fused: frozenset[th.dtype] = frozenset(),
     ):
-        super().__init__()
+        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=False)
         self.n_critics = n_critics
+        self.share_features_extractor = share_features_extractor
         self.fused = fused
+        action_dim = get_action_dim(action_space)
         self.q_networks = nn.ModuleList(
-            nn.Sequential(*create_mlp(input_dim, num_atoms, net_arch, activation_fn)) for _ in range(n_critics)
+            nn.Sequential(*create_mlp(features_dim + action_dim, num_atoms, net_arch, activation_fn)) for _ in range(n_critics)
         )
         self.register_buffer("support", make_support(v_min, v_max, num_atoms))
 
-    def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """:return: Logits in float32 (also under bf16 autocast), ``[n_critics, batch, num_atoms]``"""
-        actions = actions.to(obs.dtype)
-        # Softmax, projection and cross-entropy downstream stay in float32
-        return th.stack([mlp_forward(q_network, obs, actions, fused=self.fused) for q_network in self.q_networks]).float()
+    def features(self, obs: PyTorchObs) -> th.Tensor:
+        """:return: The features of preprocessed, normalised observations."""
+        if self.share_features_extractor:
+            with th.no_grad():
+                return self.features_extractor(obs)
+        return self.features_extractor(obs)
 
-    def q_values(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def forward(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """
+        :param obs: Preprocessed, normalised observations (``policy.obs_normalizer(obs, dtype)``)
+        :param actions: Actions scaled to [-1, 1], ``[batch, action_dim]``
+        :return: Logits in float32 (also under bf16 autocast), ``[n_critics, batch, num_atoms]``
+        """
+        features = self.features(obs)
+        actions = actions.to(features.dtype)
+        # Softmax, projection and cross-entropy downstream stay in float32
+        return th.stack([mlp_forward(q_network, features, actions, fused=self.fused) for q_network in self.q_networks]).float()
+
+    def q_values(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """:return: Expected values of every twin, ``[n_critics, batch]``"""
         return expectation(self(obs, actions).softmax(dim=-1), self.support)
+
+
+def key_convention(observation_space: spaces.Space) -> tuple[str, str] | None:
+    """:return: The pair of :data:`ASYMMETRIC_KEY_CONVENTIONS` whose both keys the space has, if any."""
+    if not isinstance(observation_space, spaces.Dict):
+        return None
+    return next((pair for pair in ASYMMETRIC_KEY_CONVENTIONS if set(pair) <= set(observation_space.spaces)), None)
 
 
 def resolve_observation_keys(
@@ -74,10 +106,11 @@ def resolve_observation_keys(
     """
     Decide which observation keys feed the actor (and the critic) and which feed only the critic.
 
-    Box spaces have no keys (``None, []``). For Dict spaces, given keys are checked; missing ones
-    default to the other keys of the space, and when neither is given the asymmetric conventions
-    apply (``state`` for the actor and ``privileged_state`` for the critic only, or ``policy`` and
-    ``critic``, other keys going to the critic only), else every key feeds both networks.
+    Box spaces have no keys (``None, []``). For Dict spaces, given keys are checked and a missing
+    side defaults to the other keys of the space. When neither is given, a simulator convention
+    applies only when its whole pair is present (``state`` + ``privileged_state``: MuJoCo Playground
+    and EnvPool's ports; ``policy`` + ``critic``: IsaacLab): its second key feeds only the critic and
+    every other key both networks; otherwise every key feeds both networks. No key is ever left out.
 
     :raises ValueError: Naming unknown keys, keys on both sides or an empty actor input
     """
@@ -87,12 +120,8 @@ def resolve_observation_keys(
         return None, []
     keys = list(observation_space.spaces)
     if actor_keys is None and critic_only_keys is None:
-        for actor, _ in ASYMMETRIC_KEY_CONVENTIONS:
-            if set(actor) <= set(keys) and len(keys) > len(actor):
-                actor_keys = list(actor)
-                break
-        else:
-            actor_keys = keys
+        convention = key_convention(observation_space)
+        critic_only_keys = [] if convention is None else [convention[1]]
     if actor_keys is None:
         actor_keys = [key for key in keys if key not in critic_only_keys]  # type: ignore[operator]
     if critic_only_keys is None:
@@ -109,18 +138,28 @@ def resolve_observation_keys(
     return actor_keys, critic_only_keys
 
 
+def subspace(observation_space: spaces.Space, keys: list[str] | None) -> spaces.Space:
+    """:return: The part of the observation space named by ``keys``, in their order (the whole space for ``None``)."""
+    if keys is None:
+        return observation_space
+    return spaces.Dict(OrderedDict((key, observation_space[key]) for key in keys))  # type: ignore[index]
+
+
 class FastPolicy(BasePolicy):
     """
     Base policy of this package's algorithms: an actor (made by :meth:`make_actor`), the twin C51
-    critic with its Polyak target, and the running observation normalisers applied to every
-    network input.
+    critic with its Polyak target, and the observation normaliser, which preprocesses observations
+    as SB3 does (one-hot Discrete and MultiDiscrete parts...) and standardises their Box parts with
+    running statistics, once for all networks. Each network then applies its SB3 features
+    extractor to the observation keys it sees.
 
-    With a Dict observation space the actor input is built from the actor keys only (during
-    training and in ``predict``) and the critic sees the actor keys plus the critic-only keys
-    (asymmetric actor-critic), each part with its own normaliser.
+    With a Dict observation space the actor reads its actor keys only (during training and in
+    ``predict``) and the critic the actor keys plus the critic-only keys (asymmetric actor-critic);
+    see :func:`resolve_observation_keys`.
 
-    :param observation_space: Observation space: a flat Box, or a Dict of flat Boxes
-    :param action_space: Action space (a Box)
+    :param observation_space: Observation space: Box, Discrete, MultiDiscrete, MultiBinary (not
+        images), or a Dict of them
+    :param action_space: Action space (a Box of any shape)
     :param lr_schedule: Learning rate schedule (its value at progress 1 sets the optimisers' initial rate)
     :param num_atoms: Number of atoms of the critic's support
     :param v_min: Smallest value of the support
@@ -128,8 +167,14 @@ class FastPolicy(BasePolicy):
     :param net_arch: Hidden sizes: ``dict(pi=[...], qf=[...])``, or one list for both networks.
         Default: ``dict(pi=[512, 256, 128], qf=[1024, 512, 256])``
     :param activation_fn: Activation function of both networks
+    :param features_extractor_class: SB3 features extractor of each network, built on the part of the
+        observation space that network sees
+    :param features_extractor_kwargs: Keyword arguments of the features extractor
+    :param share_features_extractor: The critic uses the actor's features extractor, which only the
+        actor loss trains (as in SB3's TD3); needs the critic to see the actor's keys only
+    :param normalize_images: Accepted for SB3's policy API (image observations are refused)
     :param n_critics: Number of independent critics (2: the twins)
-    :param normalize_obs: Standardise observations with running statistics
+    :param normalize_obs: Standardise the Box parts of observations with running statistics
     :param actor_keys: Dict observations: keys that feed the actor (and the critic).
         Default: see :func:`resolve_observation_keys`
     :param critic_only_keys: Dict observations: keys that feed only the critic (privileged state)
@@ -140,7 +185,9 @@ class FastPolicy(BasePolicy):
         With AdamW, ``weight_decay`` defaults to 0.1; with Adam or AdamW, ``fused`` defaults to True
     """
 
-    actor: nn.Module
+    actor: BasePolicy
+    critic: DistributionalCritic
+    critic_target: DistributionalCritic
 
     def __init__(
         self,
@@ -152,6 +199,10 @@ class FastPolicy(BasePolicy):
         v_max: float,
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        share_features_extractor: bool = False,
+        normalize_images: bool = False,
         n_critics: int = 2,
         normalize_obs: bool = True,
         actor_keys: list[str] | None = None,
@@ -169,128 +220,123 @@ class FastPolicy(BasePolicy):
         super().__init__(
             observation_space,
             action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             squash_output=True,
-            normalize_images=False,
+            normalize_images=normalize_images,
         )
         self.net_arch = DEFAULT_NET_ARCH if net_arch is None else net_arch
         self.activation_fn = activation_fn
         self.n_critics = n_critics
         self.normalize_obs = normalize_obs
+        self.share_features_extractor = share_features_extractor
         self.fuse_linear_relu = fuse_linear_relu
         self.fused = fused_dtypes(fuse_linear_relu)
+        self.action_dim = get_action_dim(action_space)
+        self.num_atoms, self.v_min, self.v_max = num_atoms, v_min, v_max
 
         self.actor_keys, self.critic_only_keys = resolve_observation_keys(observation_space, actor_keys, critic_only_keys)
-        actor_dim = self._input_size(self.actor_keys)
-        critic_only_dim = self._input_size(self.critic_only_keys) if self.critic_only_keys else 0
-        self.action_dim = get_action_dim(action_space)
-        actor_arch, critic_arch = get_actor_critic_arch(self.net_arch)
-
-        # Separate statistics for the actor's inputs and the critic-only (privileged) inputs
-        self.obs_normalizer = RunningNormalizer((actor_dim,)) if normalize_obs else None
-        self.critic_obs_normalizer = RunningNormalizer((critic_only_dim,)) if normalize_obs and critic_only_dim else None
-        self.actor = self.make_actor(actor_dim, actor_arch)
-        self.critic_kwargs = dict(
-            input_dim=actor_dim + critic_only_dim + self.action_dim,
-            net_arch=critic_arch,
-            activation_fn=activation_fn,
-            num_atoms=num_atoms,
-            v_min=v_min,
-            v_max=v_max,
-            n_critics=n_critics,
-            fused=self.fused,
-        )
-        self.critic = DistributionalCritic(**self.critic_kwargs)  # type: ignore[arg-type]
-        self.critic_target = DistributionalCritic(**self.critic_kwargs)  # type: ignore[arg-type]
+        if share_features_extractor and self.critic_only_keys:
+            raise ValueError(
+                f"share_features_extractor=True needs the critic to see the actor's keys only, "
+                f"but it also sees the critic-only keys {self.critic_only_keys}"
+            )
+        actor_arch, self.critic_arch = get_actor_critic_arch(self.net_arch)
+        # Preprocessing and running statistics of every key, shared by the networks (and applied once per batch)
+        self.obs_normalizer = ObservationNormalizer(observation_space, normalize_obs)
+        self.actor = self.make_actor(self.make_features_extractor(self.actor_keys), actor_arch)
+        self.critic = self.make_critic(self.actor.features_extractor if share_features_extractor else None)
+        self.critic_target = self.make_critic()
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
-        self.critic_target.train(False)
+        self.critic_target.set_training_mode(False)
 
         self.actor.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
+        # A shared features extractor is trained by the actor loss only
+        critic_parameters = [
+            parameter
+            for name, parameter in self.critic.named_parameters()
+            if not (share_features_extractor and name.startswith("features_extractor."))
+        ]
         self.critic.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            critic_parameters, lr=lr_schedule(1), **self.optimizer_kwargs
         )
         # Action bounds as tensors, to unscale actions on the device during rollouts
         self.register_buffer("action_low", th.as_tensor(action_space.low, dtype=th.float32).flatten(), persistent=False)
         self.register_buffer("action_high", th.as_tensor(action_space.high, dtype=th.float32).flatten(), persistent=False)
 
-    def make_actor(self, input_dim: int, net_arch: list[int]) -> nn.Module:
-        """:return: The actor network, from the (normalised) actor observation of ``input_dim`` features."""
+    def make_features_extractor(self, keys: list[str] | None = None) -> BaseFeaturesExtractor:  # type: ignore[override]
+        """:return: A features extractor of the observation keys ``keys`` (all of a non-Dict space for ``None``)."""
+        return self.features_extractor_class(subspace(self.observation_space, keys), **self.features_extractor_kwargs)
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor, net_arch: list[int]) -> BasePolicy:
+        """:return: The actor network, reading ``features_extractor``'s features of the normalised actor keys."""
         raise NotImplementedError
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> DistributionalCritic:
+        """:return: A twin C51 critic, with ``features_extractor`` (shared) or a new one of the critic's keys."""
+        critic_keys = None if self.actor_keys is None else self.actor_keys + self.critic_only_keys
+        extractor = self.make_features_extractor(critic_keys) if features_extractor is None else features_extractor
+        return DistributionalCritic(
+            self.observation_space,
+            self.action_space,
+            net_arch=self.critic_arch,
+            features_extractor=extractor,
+            features_dim=extractor.features_dim,
+            activation_fn=self.activation_fn,
+            num_atoms=self.num_atoms,
+            v_min=self.v_min,
+            v_max=self.v_max,
+            n_critics=self.n_critics,
+            share_features_extractor=features_extractor is not None,
+            fused=self.fused,
+        )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
             dict(
-                num_atoms=self.critic_kwargs["num_atoms"],
-                v_min=self.critic_kwargs["v_min"],
-                v_max=self.critic_kwargs["v_max"],
+                lr_schedule=self._dummy_schedule,
+                num_atoms=self.num_atoms,
+                v_min=self.v_min,
+                v_max=self.v_max,
                 net_arch=self.net_arch,
                 activation_fn=self.activation_fn,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+                share_features_extractor=self.share_features_extractor,
                 n_critics=self.n_critics,
                 normalize_obs=self.normalize_obs,
                 actor_keys=self.actor_keys,
                 critic_only_keys=self.critic_only_keys or None,
                 fuse_linear_relu=self.fuse_linear_relu,
-                lr_schedule=self._dummy_schedule,
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
             )
         )
         return data
 
-    # ------------------------------------------------------------------ inputs
+    def describe_keys(self) -> str:
+        """:return: Which observation keys each network sees, in words (for the verbose log)."""
+        if self.actor_keys is None:
+            return "the actor and the critic see the whole observation"
+        convention = key_convention(self.observation_space)
+        rule = (
+            f" (the {convention[0]}/{convention[1]} convention)"
+            if convention and self.critic_only_keys == [convention[1]]
+            else ""
+        )
+        return f"the actor sees the keys {self.actor_keys}; the critic sees them and {self.critic_only_keys}{rule}"
 
-    def _input_size(self, keys: list[str] | None) -> int:
-        if keys is None:
-            return int(np.prod(self.observation_space.shape))  # type: ignore[arg-type]
-        return sum(int(np.prod(self.observation_space[key].shape)) for key in keys)  # type: ignore[index]
-
-    @staticmethod
-    def _features(obs: PyTorchObs, keys: list[str] | None) -> th.Tensor:
-        """The raw observation parts named by ``keys`` (the whole Box observation for ``None``), flat and float32."""
-        if keys is None:
-            assert isinstance(obs, th.Tensor)
-            return obs.float().flatten(1)
-        assert isinstance(obs, dict)
-        return th.cat([obs[key].float().flatten(1) for key in keys], dim=1)
-
-    def actor_input(self, obs: PyTorchObs, dtype: th.dtype = th.float32) -> th.Tensor:
-        """
-        :param obs: Raw observations
-        :param dtype: Dtype the networks compute in (bf16 under bf16 autocast)
-        :return: The actor's input: the actor keys, normalised if enabled
-        """
-        features = self._features(obs, self.actor_keys)
-        return features.to(dtype) if self.obs_normalizer is None else self.obs_normalizer(features, dtype)
-
-    def network_inputs(self, obs: PyTorchObs, dtype: th.dtype = th.float32) -> tuple[th.Tensor, th.Tensor]:
-        """
-        :param obs: Raw observations
-        :param dtype: Dtype the networks compute in (bf16 under bf16 autocast)
-        :return: The actor's and the critic's inputs (the critic's adds the critic-only keys)
-        """
-        actor_input = self.actor_input(obs, dtype)
-        if not self.critic_only_keys:
-            return actor_input, actor_input
-        privileged = self._features(obs, self.critic_only_keys)
-        if self.critic_obs_normalizer is None:
-            privileged = privileged.to(dtype)
-        else:
-            privileged = self.critic_obs_normalizer(privileged, dtype)
-        return actor_input, th.cat([actor_input, privileged], dim=1)
+    # ------------------------------------------------------------------ inputs and acting
 
     def update_normalizer(self, obs: PyTorchObs) -> None:
         """Merge a batch of raw rollout observations into the running statistics."""
-        if self.obs_normalizer is not None:
-            self.obs_normalizer.update(self._features(obs, self.actor_keys))
-        if self.critic_obs_normalizer is not None:
-            self.critic_obs_normalizer.update(self._features(obs, self.critic_only_keys))
-
-    # ------------------------------------------------------------------ acting
+        self.obs_normalizer.update(obs)
 
     def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(observation, deterministic=deterministic)
@@ -300,6 +346,7 @@ class FastPolicy(BasePolicy):
         return self.action_low + 0.5 * (scaled_action + 1.0) * (self.action_high - self.action_low)
 
     def set_training_mode(self, mode: bool) -> None:
-        self.actor.train(mode)
-        self.critic.train(mode)
+        """Put the actor and the critic in training (``True``) or evaluation mode; the critic target stays in evaluation."""
+        self.actor.set_training_mode(mode)
+        self.critic.set_training_mode(mode)
         self.training = mode

@@ -47,16 +47,18 @@ def to_device(obs: np.ndarray | th.Tensor | dict[str, Any], device: th.device, d
 
 
 @contextlib.contextmanager
-def frozen(module: nn.Module) -> Iterator[None]:
+def frozen(parameters: list[nn.Parameter]) -> Iterator[None]:
     """
-    Within the block, ``module``'s parameters need no gradient: a loss can be differentiated
-    through the module without computing its weight gradients (the actor loss through the critic).
+    Within the block, ``parameters`` need no gradient: a loss can be differentiated through their
+    module without computing their gradients (the actor loss through the critic).
     """
-    module.requires_grad_(False)
+    for parameter in parameters:
+        parameter.requires_grad_(False)
     try:
         yield
     finally:
-        module.requires_grad_(True)
+        for parameter in parameters:
+            parameter.requires_grad_(True)
 
 
 class DeviceMeans:

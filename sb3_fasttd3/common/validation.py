@@ -1,9 +1,28 @@
 """Checks of the algorithms' arguments, made before any env is created or memory allocated."""
 
+import inspect
 import numbers
 from typing import Any
 
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space
+
 from sb3_fasttd3.common.acceleration import AMP_CHOICES, COMPILE_MODES
+from sb3_fasttd3.common.buffers import DeviceReplayBuffer, check_timeout_handling
+
+#: Observation spaces (or parts of a Dict space) the policies preprocess, as SB3 does
+SUPPORTED_OBSERVATION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
+#: Replay buffer arguments the algorithms set from their own
+BUFFER_ARGUMENTS_SET_BY_THE_ALGORITHM = (
+    *("buffer_size", "observation_space", "action_space", "device", "n_envs", "n_steps", "gamma", "optimize_memory_usage"),
+)
+
+
+class UnsupportedSpaceError(AssertionError, ValueError):
+    """
+    An observation or action space the algorithms cannot train on. It is an ``AssertionError``, the
+    type of SB3's own check of an algorithm's supported action spaces, and a ``ValueError``.
+    """
 
 
 class ArgumentChecker:
@@ -95,3 +114,49 @@ def check_off_policy_arguments(
         checker.require(v_min < v_max, f"v_min must be smaller than v_max (got v_min={v_min}, v_max={v_max})")
     checker.choice("amp", amp, AMP_CHOICES)
     checker.choice("compile", compile, (True, False, *COMPILE_MODES))
+
+
+def check_replay_buffer_arguments(
+    checker: ArgumentChecker, replay_buffer_class: type | None, replay_buffer_kwargs: dict[str, Any] | None
+) -> None:
+    """Record the problems of ``replay_buffer_class`` / ``replay_buffer_kwargs`` (SB3's meaning where it applies)."""
+    buffer_class = DeviceReplayBuffer if replay_buffer_class is None else replay_buffer_class
+    if not (isinstance(buffer_class, type) and issubclass(buffer_class, DeviceReplayBuffer)):
+        checker.problems.append(
+            f"replay_buffer_class must be DeviceReplayBuffer or a subclass of it, which keep the data on the training "
+            f"device and compute n-step returns at sample time (got {replay_buffer_class!r})"
+        )
+        return
+    kwargs = dict(replay_buffer_kwargs or {})
+    reserved = sorted(set(kwargs) & set(BUFFER_ARGUMENTS_SET_BY_THE_ALGORITHM))
+    checker.require(
+        not reserved, f"replay_buffer_kwargs must not set {reserved}: the algorithm sets them from its own arguments"
+    )
+    accepted = inspect.signature(buffer_class.__init__).parameters
+    unknown = sorted(key for key in kwargs if key not in accepted)
+    checker.require(not unknown, f"replay_buffer_kwargs has arguments {unknown} that {buffer_class.__name__} does not take")
+    try:
+        check_timeout_handling(kwargs.get("handle_timeout_termination", True))
+    except ValueError as error:
+        checker.problems.append(f"replay_buffer_kwargs: {error}")
+
+
+def check_spaces(algorithm: str, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """
+    :raises UnsupportedSpaceError: For a non-Box action space, image observations, or observation
+        parts that SB3's preprocessing does not cover
+    """
+    if not isinstance(action_space, spaces.Box):
+        raise UnsupportedSpaceError(f"{algorithm} needs a continuous (Box) action space, got {action_space}")
+    parts = observation_space.spaces if isinstance(observation_space, spaces.Dict) else {"observation": observation_space}
+    for key, space in parts.items():
+        if is_image_space(space, check_channels=False):
+            raise UnsupportedSpaceError(
+                f"Image observations are not supported yet by {algorithm} ({key!r}: {space}); "
+                "use flat observations, e.g. features from a pre-trained encoder"
+            )
+        if not isinstance(space, SUPPORTED_OBSERVATION_SPACES):
+            raise UnsupportedSpaceError(
+                f"{algorithm} takes Box, Discrete, MultiDiscrete and MultiBinary observations (or a Dict of them), "
+                f"got {key!r}: {space}; flatten it first, e.g. with gymnasium.wrappers.FlattenObservation"
+            )

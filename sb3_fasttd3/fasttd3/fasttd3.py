@@ -6,13 +6,13 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_fasttd3.common.acceleration import autocast
-from sb3_fasttd3.common.buffers import DeviceReplaySamples
+from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples
 from sb3_fasttd3.common.distributional import categorical_projection, expectation, pessimistic_distribution
 from sb3_fasttd3.common.off_policy_algorithm import FastOffPolicyAlgorithm
 from sb3_fasttd3.common.policies import DistributionalCritic
 from sb3_fasttd3.common.type_aliases import TensorObs
 from sb3_fasttd3.common.utils import frozen
-from sb3_fasttd3.common.validation import ArgumentChecker, check_off_policy_arguments
+from sb3_fasttd3.common.validation import ArgumentChecker, check_off_policy_arguments, check_replay_buffer_arguments
 from sb3_fasttd3.fasttd3.policies import Actor, FastTD3Policy, MlpPolicy, MultiInputPolicy
 
 SelfFastTD3 = TypeVar("SelfFastTD3", bound="FastTD3")
@@ -49,12 +49,17 @@ class FastTD3(FastOffPolicyAlgorithm):
     :param gradient_steps: Gradient steps after each rollout (-1: as many as transitions collected)
     :param action_noise: SB3 action noise; when given, it replaces the per-env noise scales: the
         rollout actions are ``clip(actor(obs) + action_noise(), -1, 1)``, as in TD3
+    :param replay_buffer_class: ``DeviceReplayBuffer`` (``None``) or a subclass of it
+    :param replay_buffer_kwargs: Arguments of the replay buffer other than those set from the
+        algorithm's (``buffer_size``, ``n_steps``, ``gamma``...)
+    :param optimize_memory_usage: Accepted for SB3's API, either value: the device buffer always
+        stores each observation once (SB3's memory-optimised layout, without its caveats)
+    :param n_steps: Steps of the n-step return (computed at sample time)
     :param policy_delay: The actor is updated every ``policy_delay`` critic steps
     :param target_policy_noise: Standard deviation of the smoothing noise on target actions
     :param target_noise_clip: Bound on the absolute value of the smoothing noise
     :param std_min: Smallest per-env exploration noise scale
     :param std_max: Largest per-env exploration noise scale
-    :param n_steps: Steps of the n-step return (computed at sample time)
     :param use_cdq: Clipped double Q: target from the twin with the smaller expectation
         (and actor loss on the smaller twin); otherwise each twin bootstraps from itself and
         the actor maximises their mean
@@ -99,12 +104,15 @@ class FastTD3(FastOffPolicyAlgorithm):
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 2,
         action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[DeviceReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
         policy_delay: int = 2,
         target_policy_noise: float = 0.001,
         target_noise_clip: float = 0.5,
         std_min: float = 0.001,
         std_max: float = 0.4,
-        n_steps: int = 1,
         use_cdq: bool = True,
         num_atoms: int = 101,
         v_min: float = -250.0,
@@ -133,6 +141,7 @@ class FastTD3(FastOffPolicyAlgorithm):
         checker.number("std_min", std_min, 0.0)
         checker.number("std_max", std_max, 0.0)
         checker.require(not std_min > std_max, f"std_min must not exceed std_max (got std_min={std_min}, std_max={std_max})")
+        check_replay_buffer_arguments(checker, replay_buffer_class, replay_buffer_kwargs)
         checker.raise_problems()
         super().__init__(
             policy,
@@ -146,6 +155,9 @@ class FastTD3(FastOffPolicyAlgorithm):
             train_freq,
             gradient_steps,
             action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
             n_steps=n_steps,
             num_atoms=num_atoms,
             v_min=v_min,
@@ -213,21 +225,26 @@ class FastTD3(FastOffPolicyAlgorithm):
             if self._cudagraph_steps:
                 th.compiler.cudagraph_mark_step_begin()
 
+            # Target actions come from the online actor in evaluation mode (SB3's TD3 uses its target actor)
+            self.actor.set_training_mode(False)
             critic_loss, q_mean = self._critic_loss_fn(data)
             self.critic.optimizer.zero_grad(set_to_none=True)
             critic_loss.backward()
             self.critic.optimizer.step()
-            self._polyak_update_critic_target()
             self._train_stats.add(critic_loss=critic_loss, q_mean=q_mean)
 
             if self._n_updates % self.policy_delay == 0:
+                self.actor.set_training_mode(True)
                 # The actor loss differentiates through the critic but needs none of its weight gradients
-                with frozen(self.critic):
+                with frozen(self._critic_trained_params):
                     actor_loss = self._actor_loss_fn(data)
                     self.actor.optimizer.zero_grad(set_to_none=True)
                     actor_loss.backward()
                 self.actor.optimizer.step()
                 self._train_stats.add(actor_loss=actor_loss)
+
+            # After every critic step (the actor step reads the critics only, not their targets)
+            self._update_critic_target()
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
 
@@ -239,23 +256,23 @@ class FastTD3(FastOffPolicyAlgorithm):
         """
         support = self.critic.support
         weight_sum = data.weights.sum().clamp(min=1.0)
-        dtype = self._network_dtype
+        normalize = self.policy.obs_normalizer
         with autocast(self.device, self._use_amp):
-            _, critic_obs = self.policy.network_inputs(data.observations, dtype)
+            obs = normalize(data.observations, self._network_dtype)
             with th.no_grad():
-                next_actor_obs, next_critic_obs = self.policy.network_inputs(data.next_observations, dtype)
+                next_obs = normalize(data.next_observations, self._network_dtype)
                 returns = self.reward_scaler(data.rewards) if self.normalize_reward else data.rewards
                 # Target policy smoothing; the target action comes from the online actor (no target actor)
                 noise = (th.randn_like(data.actions) * self.target_policy_noise).clamp(
                     -self.target_noise_clip, self.target_noise_clip
                 )
-                next_actions = (self.actor(next_actor_obs) + noise).clamp(-1.0, 1.0)
-                next_probs = self.critic_target(next_critic_obs, next_actions).softmax(dim=-1)  # [n_critics, batch, atoms]
+                next_actions = (self.actor(next_obs) + noise).clamp(-1.0, 1.0)
+                next_probs = self.critic_target(next_obs, next_actions).softmax(dim=-1)  # [n_critics, batch, atoms]
                 target = categorical_projection(next_probs, returns, data.discounts, support)
                 if self.use_cdq:
                     # Per sample, the projected distribution of the twin with the smaller expectation, for both twins
                     target = pessimistic_distribution(target, support)
-            log_probs = self.critic(critic_obs, data.actions).log_softmax(dim=-1)  # [n_critics, batch, atoms], fp32
+            log_probs = self.critic(obs, data.actions).log_softmax(dim=-1)  # [n_critics, batch, atoms], fp32
         cross_entropy = -(target * log_probs).sum(dim=-1).sum(dim=0)  # [batch], summed over twins
         critic_loss = (cross_entropy * data.weights).sum() / weight_sum
         with th.no_grad():
@@ -265,8 +282,8 @@ class FastTD3(FastOffPolicyAlgorithm):
     def _actor_loss(self, data: DeviceReplaySamples) -> th.Tensor:
         """:return: Minus the twins' expected value of the actor's actions (their min with CDQ, else their mean)."""
         with autocast(self.device, self._use_amp):
-            actor_obs, critic_obs = self.policy.network_inputs(data.observations, self._network_dtype)
-            q_values = self.critic.q_values(critic_obs, self.actor(actor_obs))  # [n_critics, batch], fp32
+            obs = self.policy.obs_normalizer(data.observations, self._network_dtype)
+            q_values = self.critic.q_values(obs, self.actor(obs))  # [n_critics, batch], fp32
         q_values = q_values.min(dim=0).values if self.use_cdq else q_values.mean(dim=0)
         return -(q_values * data.weights).sum() / data.weights.sum().clamp(min=1.0)
 

@@ -3,21 +3,31 @@
 from typing import Any
 
 import torch as th
-from stable_baselines3.common.torch_layers import create_mlp
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
 from sb3_fasttd3.common.fused import mlp_forward
+from sb3_fasttd3.common.normalization import ObservationNormalizer
 from sb3_fasttd3.common.policies import FastPolicy
 
 
-class Actor(nn.Module):
+class Actor(BasePolicy):
     """
-    Deterministic policy network ``obs -> hidden... -> tanh(action)``.
+    Deterministic policy network ``features(obs) -> hidden... -> tanh(action)``, with the policy's
+    observation normaliser: ``actor.predict(obs)`` answers as SB3's TD3 actor does. ``forward``
+    takes observations already preprocessed and normalised (``obs_normalizer(obs)``), which the
+    algorithm computes once per batch for all networks.
 
-    :param input_dim: Size of the (normalised) actor observation
-    :param action_dim: Number of action dimensions
+    :param observation_space: The observation space (its actor keys are read)
+    :param action_space: The action space
     :param net_arch: Hidden layer sizes
+    :param features_extractor: Network to extract features from the actor's observation keys
+    :param features_dim: Number of features
+    :param obs_normalizer: The policy's observation normaliser
     :param activation_fn: Activation after each hidden layer
     :param output_init_std: Standard deviation of the output layer's initial weights (zero bias),
         so that the initial policy is close to the zero action
@@ -26,30 +36,43 @@ class Actor(nn.Module):
 
     def __init__(
         self,
-        input_dim: int,
-        action_dim: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
         net_arch: list[int],
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        obs_normalizer: ObservationNormalizer,
         activation_fn: type[nn.Module] = nn.ReLU,
         output_init_std: float = 0.01,
         fused: frozenset[th.dtype] = frozenset(),
     ):
-        super().__init__()
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=False, squash_output=True
+        )
+        self.obs_normalizer = obs_normalizer
         self.fused = fused
-        self.mu = nn.Sequential(*create_mlp(input_dim, action_dim, net_arch, activation_fn, squash_output=True))
+        action_dim = get_action_dim(action_space)
+        self.mu = nn.Sequential(*create_mlp(features_dim, action_dim, net_arch, activation_fn, squash_output=True))
         output_layer = self.mu[-2]
         assert isinstance(output_layer, nn.Linear)
         nn.init.normal_(output_layer.weight, 0.0, output_init_std)
         nn.init.zeros_(output_layer.bias)
 
-    def forward(self, obs: th.Tensor) -> th.Tensor:
-        return mlp_forward(self.mu, obs, fused=self.fused)
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        """:return: Actions scaled to [-1, 1], ``[batch, action_dim]``, of preprocessed, normalised observations."""
+        return mlp_forward(self.mu, self.features_extractor(obs), fused=self.fused)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        # TD3's policy is deterministic: exploration noise is added by the algorithm.
+        # Only the actor keys are read: critic-only (privileged) observations never reach the actor
+        return self(self.obs_normalizer(observation))
 
 
 class FastTD3Policy(FastPolicy):
     """
     Policy of FastTD3: the deterministic actor, the twin C51 critic with its Polyak target (there
-    is no target actor), and the running observation normalisers applied to every network input.
-    Arguments are those of :class:`~sb3_fasttd3.common.policies.FastPolicy`, plus:
+    is no target actor), and the observation normaliser applied to every network input. Arguments
+    are those of :class:`~sb3_fasttd3.common.policies.FastPolicy`, plus:
 
     :param actor_output_init_std: Standard deviation of the actor's initial output weights
     """
@@ -60,16 +83,24 @@ class FastTD3Policy(FastPolicy):
         self.actor_output_init_std = actor_output_init_std
         super().__init__(*args, **kwargs)
 
-    def make_actor(self, input_dim: int, net_arch: list[int]) -> Actor:
-        return Actor(input_dim, self.action_dim, net_arch, self.activation_fn, self.actor_output_init_std, self.fused)
+    def make_actor(self, features_extractor: BaseFeaturesExtractor, net_arch: list[int]) -> Actor:
+        return Actor(
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            net_arch,
+            features_extractor,
+            features_extractor.features_dim,
+            self.obs_normalizer,
+            self.activation_fn,
+            self.actor_output_init_std,
+            self.fused,
+        )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "actor_output_init_std": self.actor_output_init_std}
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        # TD3's policy is deterministic: exploration noise is added by the algorithm.
-        # Only the actor keys are read: critic-only (privileged) observations never reach the actor
-        return self.actor(self.actor_input(observation))
+        return self.actor._predict(observation)
 
     def exploration_action(self, observation: PyTorchObs, noise_std: th.Tensor) -> th.Tensor:
         """
@@ -85,4 +116,10 @@ MlpPolicy = FastTD3Policy
 
 
 class MultiInputPolicy(FastTD3Policy):
-    """FastTD3 policy for Dict observations (asymmetric actor-critic); see :class:`FastTD3Policy`."""
+    """
+    FastTD3 policy for Dict observations (asymmetric actor-critic); see :class:`FastTD3Policy`.
+    Its default features extractor is SB3's ``CombinedExtractor`` (each key flattened, then concatenated).
+    """
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
