@@ -1,9 +1,8 @@
-"""Everything else is declared in setup.cfg. This file maps the top-level ``hyperparams/`` folder (RL Zoo's layout)
-to the package ``sb3_fasttd3.hyperparams`` and installs the RL Zoo hook's .pth file into site-packages."""
+"""Everything is declared in setup.cfg; this file only installs the RL Zoo hook's .pth file into site-packages."""
 
 from pathlib import Path
 
-from setuptools import find_packages, setup
+from setuptools import setup
 from setuptools.command.build_py import build_py
 
 HOOK_PTH = "sb3_fasttd3_zoo_hook.pth"
@@ -20,8 +19,4 @@ class BuildWithZooHook(build_py):
         return [*super().get_outputs(include_bytecode), str(Path(self.build_lib) / HOOK_PTH)]
 
 
-setup(
-    packages=[*find_packages(include=["sb3_fasttd3*"]), "sb3_fasttd3.hyperparams"],
-    package_dir={"sb3_fasttd3.hyperparams": "hyperparams"},
-    cmdclass={"build_py": BuildWithZooHook},
-)
+setup(cmdclass={"build_py": BuildWithZooHook})

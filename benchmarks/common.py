@@ -11,9 +11,8 @@ import yaml
 from stable_baselines3.common.noise import NormalActionNoise
 
 import sb3_fasttd3
-from sb3_fasttd3.zoo import GPU_HYPERPARAMS_FILE, HYPERPARAMS_FILE
-
-FASTTD3_HYPERPARAMS = {"cpu": HYPERPARAMS_FILE, "gpu": GPU_HYPERPARAMS_FILE}
+from sb3_fasttd3.zoo import ALGORITHMS
+from sb3_fasttd3.zoo import hyperparams_file as shipped_hyperparams_file
 
 
 def machine_info() -> dict[str, Any]:
@@ -36,9 +35,9 @@ def machine_info() -> dict[str, Any]:
 
 
 def hyperparams_file(algo: str, variant: str = "cpu") -> Path:
-    """FastTD3's tuned file (``cpu``, or the paper-scale ``gpu`` one), or the one the installed rl_zoo3 ships for SB3's."""
-    if algo == "fasttd3":
-        return FASTTD3_HYPERPARAMS[variant]
+    """The package's file for its algorithms (``cpu``, or the paper-scale ``gpu``), or the installed rl_zoo3's for SB3's."""
+    if algo in ALGORITHMS:
+        return shipped_hyperparams_file(algo, gpu=variant == "gpu")
     import rl_zoo3
 
     return Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"

@@ -1,7 +1,7 @@
 """Learning benchmark: one algorithm, one task, one seed, a fixed wall-clock (or timestep) budget.
 
-Trains with the algorithm's tuned zoo-format hyperparameters (FastTD3: the package's
-``hyperparams/fasttd3.yml``; SB3 TD3/SAC and sb3-contrib TQC: the installed rl_zoo3's own
+Trains with the algorithm's tuned zoo-format hyperparameters (FastTD3 and FastSAC: the package's
+``hyperparams/fasttd3.yml`` / ``fastsac.yml``; SB3 TD3/SAC and sb3-contrib TQC: the installed rl_zoo3's own
 files, not retyped), evaluates deterministically on separate envs every ``--eval-every`` seconds
 of *training* wall-clock (evaluation time is excluded from the clock), and writes a CSV of
 ``wall_clock_s, transitions, gradient_steps, eval_return_mean, eval_return_std`` with a JSON
@@ -31,10 +31,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 sys.path.insert(0, str(Path(__file__).parent))
 from common import load_hyperparams, machine_info, to_constructor_kwargs
 
-from sb3_fasttd3 import FastTD3
-from sb3_fasttd3.zoo import backend_task, make_backend_env
+from sb3_fasttd3.zoo import algorithm_classes, backend_task, make_backend_env
 
-ALGOS = {"fasttd3": FastTD3, "td3": TD3, "sac": SAC, "tqc": TQC}
+ALGOS = {**algorithm_classes(), "td3": TD3, "sac": SAC, "tqc": TQC}
 COLUMNS = ["wall_clock_s", "transitions", "gradient_steps", "eval_return_mean", "eval_return_std"]
 
 
@@ -104,7 +103,9 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
-    parser.add_argument("--hyperparams-file", choices=["cpu", "gpu"], default="cpu", help="FastTD3's file")
+    parser.add_argument(
+        "--hyperparams-file", choices=["cpu", "gpu"], default="cpu", help="the package's file (FastTD3, FastSAC)"
+    )
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override hyperparameters")
     parser.add_argument(
         "--out", type=Path, default=None, help="CSV path (default: benchmarks/results/<env>/<algo>_seed<seed>.csv)"

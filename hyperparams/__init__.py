@@ -1,7 +1,8 @@
 """RL Zoo hyperparameter files of this package (installed as ``sb3_fasttd3.hyperparams``).
 
-``fasttd3.yml``: CPU-tuned entries, the default of ``--algo fasttd3``; ``fasttd3_gpu.yml``: the
-paper-scale entries, also ``-conf sb3_fasttd3.hyperparams.gpu``.
+``fasttd3.yml`` / ``fastsac.yml``: CPU-tuned entries, the defaults of ``--algo fasttd3`` / ``--algo fastsac``;
+``fasttd3_gpu.yml`` / ``fastsac_gpu.yml``: the paper-scale entries, also ``-conf sb3_fasttd3.hyperparams.fasttd3_gpu``
+(or its short form ``sb3_fasttd3.hyperparams.gpu``) and ``-conf sb3_fasttd3.hyperparams.fastsac_gpu``.
 """
 
 from importlib.resources import files

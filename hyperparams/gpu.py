@@ -1,5 +1,5 @@
-"""The paper-scale (GPU) hyperparameters as a module, for RL Zoo's ``-conf sb3_fasttd3.hyperparams.gpu``."""
+"""``-conf sb3_fasttd3.hyperparams.gpu``: FastTD3's paper-scale (GPU) hyperparameters (as ``fasttd3_gpu``)."""
 
-from sb3_fasttd3.hyperparams import load
+from sb3_fasttd3.hyperparams.fasttd3_gpu import hyperparams
 
-hyperparams = load("fasttd3_gpu.yml")
+__all__ = ["hyperparams"]

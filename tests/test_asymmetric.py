@@ -10,6 +10,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common.policies import resolve_observation_keys
+from tests.test_fasttd3 import both_algorithms
+from tests.test_sb3_behaviour import actor_input_size
 
 SMALL = dict(batch_size=64, num_atoms=21, v_min=-1600.0, v_max=0.0, learning_starts=32, policy_kwargs=dict(net_arch=[32, 32]))
 
@@ -66,12 +68,13 @@ def test_key_resolution():
         resolve_observation_keys(spaces.Box(-1, 1, (3,)), ["a"], None)
 
 
-def test_actor_never_sees_critic_only_keys():
-    model = FastTD3("MultiInputPolicy", noisy_pendulum(), seed=0, **SMALL)
+@both_algorithms
+def test_actor_never_sees_critic_only_keys(algorithm):
+    model = algorithm("MultiInputPolicy", noisy_pendulum(), seed=0, **SMALL)
     assert (model.policy.actor_keys, model.policy.critic_only_keys) == (["state"], ["privileged_state"])
     model.learn(200)
     # Inputs: the actor reads 3 features, the critic 3 + 3 (+1 action)
-    assert model.actor.mu[0].in_features == 3 and model.critic.q_networks[0][0].in_features == 7
+    assert actor_input_size(model) == 3 and model.critic.q_networks[0][0].in_features == 7
     # Each key has its own running statistics
     assert all(model.policy.obs_normalizer.normalizers[key].count > 0 for key in ("state", "privileged_state"))
     obs = {"state": np.random.randn(16, 3).astype(np.float32), "privileged_state": np.random.randn(16, 3).astype(np.float32)}
@@ -112,11 +115,12 @@ def test_symmetric_dict_observations():
     assert model.predict({"angle": np.zeros(2, np.float32), "velocity": np.zeros(1, np.float32)})[0].shape == (1,)
 
 
-def test_save_load_keeps_keys_and_normalizers(tmp_path):
-    model = FastTD3("MultiInputPolicy", noisy_pendulum(), seed=0, **SMALL)
+@both_algorithms
+def test_save_load_keeps_keys_and_normalizers(tmp_path, algorithm):
+    model = algorithm("MultiInputPolicy", noisy_pendulum(), seed=0, **SMALL)
     model.learn(100)
     model.save(tmp_path / "model.zip")
-    loaded = FastTD3.load(tmp_path / "model.zip")
+    loaded = algorithm.load(tmp_path / "model.zip")
     assert (loaded.policy.actor_keys, loaded.policy.critic_only_keys) == (["state"], ["privileged_state"])
     for key, value in model.policy.state_dict().items():
         assert th.equal(value, loaded.policy.state_dict()[key]), key

@@ -18,7 +18,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_fasttd3
-from sb3_fasttd3 import FastTD3
+from sb3_fasttd3 import FastSAC, FastTD3
 from sb3_fasttd3.common import buffers
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer
 from tests.envs import CounterEnv, ImageEnv
@@ -36,8 +36,12 @@ def pendulum(n_envs: int = 2, seed: int = 0):
     return make_vec_env("Pendulum-v1", n_envs=n_envs, seed=seed)
 
 
-def small_model(env=None, seed: int = 0, **kwargs) -> FastTD3:
-    return FastTD3("MlpPolicy", pendulum() if env is None else env, seed=seed, **{**SMALL, **kwargs})
+def small_model(env=None, seed: int = 0, algorithm=FastTD3, **kwargs):
+    return algorithm("MlpPolicy", pendulum() if env is None else env, seed=seed, **{**SMALL, **kwargs})
+
+
+#: The SB3 behaviours hold for both algorithms of the package
+both_algorithms = pytest.mark.parametrize("algorithm", [FastTD3, FastSAC], ids=["FastTD3", "FastSAC"])
 
 
 def counter_env(n_envs: int = 2, max_steps: int = 5, **env_kwargs) -> DummyVecEnv:
@@ -100,27 +104,30 @@ def test_paper_defaults():
     assert th.all(output.bias == 0) and output.weight.std().item() < 0.02
 
 
-def test_buffer_is_allocated_by_learn(tmp_path):
-    model = small_model()
+@both_algorithms
+def test_buffer_is_allocated_by_learn(tmp_path, algorithm):
+    model = small_model(algorithm=algorithm)
     assert model.replay_buffer is None
     model.learn(40)
     assert isinstance(model.replay_buffer, DeviceReplayBuffer)
     assert model.replay_buffer.buffer_size == 10240 and model.replay_buffer.observations["observation"].device == model.device
     model.save(tmp_path / "model.zip")
-    assert FastTD3.load(tmp_path / "model.zip").replay_buffer is None
+    assert algorithm.load(tmp_path / "model.zip").replay_buffer is None
 
 
+@both_algorithms
 @pytest.mark.parametrize("n_envs, gradient_steps, learning_starts", [(1, 2, 30), (3, 1, 0), (4, 3, 12)])
-def test_n_updates_is_gradient_steps_per_vector_step(n_envs, gradient_steps, learning_starts):
-    model = small_model(pendulum(n_envs), gradient_steps=gradient_steps, learning_starts=learning_starts)
+def test_n_updates_is_gradient_steps_per_vector_step(n_envs, gradient_steps, learning_starts, algorithm):
+    model = small_model(pendulum(n_envs), algorithm=algorithm, gradient_steps=gradient_steps, learning_starts=learning_starts)
     vector_steps = 25
     model.learn(vector_steps * n_envs)
     trained_steps = sum(1 for k in range(1, vector_steps + 1) if k * n_envs > learning_starts)
     assert model._n_updates == gradient_steps * trained_steps
 
 
-def test_predict_single_and_batched():
-    model = small_model()
+@both_algorithms
+def test_predict_single_and_batched(algorithm):
+    model = small_model(algorithm=algorithm)
     single, _ = model.predict(np.zeros(3, dtype=np.float32), deterministic=True)
     assert single.shape == (1,)
     batch, _ = model.predict(np.random.randn(5, 3).astype(np.float32))
@@ -129,10 +136,11 @@ def test_predict_single_and_batched():
     assert np.isfinite(mean_reward)
 
 
-def test_same_seed_same_result():
+@both_algorithms
+def test_same_seed_same_result(algorithm):
     params = []
     for _ in range(2):
-        model = small_model(pendulum(seed=3), seed=3, learning_starts=20)
+        model = small_model(pendulum(seed=3), algorithm=algorithm, seed=3, learning_starts=20)
         model.learn(120)
         params.append(model.get_parameters())
     assert_same_state(params[0], params[1])
@@ -180,15 +188,21 @@ def test_twin_critics_are_independent():
 # ---------------------------------------------------------------------------------------- saving
 
 
-def test_save_load_round_trip_is_exact(tmp_path):
-    model = small_model(learning_starts=20, normalize_reward=True)
+@both_algorithms
+def test_save_load_round_trip_is_exact(tmp_path, algorithm):
+    model = small_model(algorithm=algorithm, learning_starts=20, normalize_reward=True)
     model.learn(300)
     model.save(tmp_path / "model.zip")
-    loaded = FastTD3.load(tmp_path / "model.zip", env=pendulum())
+    loaded = algorithm.load(tmp_path / "model.zip", env=pendulum())
 
     assert_same_state(model.get_parameters(), loaded.get_parameters())
     assert_same_state(model.policy.state_dict(), loaded.policy.state_dict())
-    assert th.equal(model.exploration_std, loaded.exploration_std)
+    # The algorithm's own state: FastTD3's per-env noise scales, FastSAC's temperature and its optimiser
+    if algorithm is FastTD3:
+        assert th.equal(model.exploration_std, loaded.exploration_std)
+    else:
+        assert th.equal(model.log_ent_coef, loaded.log_ent_coef) and model.log_ent_coef.item() != 0.0
+        assert_same_state(model.ent_coef_optimizer.state_dict(), loaded.ent_coef_optimizer.state_dict())
     assert th.equal(model.discounted_returns, loaded.discounted_returns)
     normalizers = model.policy.obs_normalizer.normalizers, loaded.policy.obs_normalizer.normalizers
     assert normalizers[0]["observation"].count > 0 and th.equal(
@@ -201,29 +215,33 @@ def test_save_load_round_trip_is_exact(tmp_path):
     # Device tensors and compiled callables are not pickled into the zip's data
     with zipfile.ZipFile(tmp_path / "model.zip") as archive:
         data = json.loads(archive.read("data"))
-    assert not {"_last_obs_tensor", "_train_stats", "exploration_std", "actor", "critic"} & data.keys()
+    assert not {"_last_obs_tensor", "_train_stats", "exploration_std", "log_ent_coef", "actor", "critic"} & data.keys()
 
 
-def test_load_then_continue_training(tmp_path):
-    model = small_model(learning_starts=20)
+@both_algorithms
+def test_load_then_continue_training(tmp_path, algorithm):
+    model = small_model(algorithm=algorithm, learning_starts=20)
     model.learn(100)
     model.save(tmp_path / "model.zip")
-    loaded = FastTD3.load(tmp_path / "model.zip", env=pendulum(), device="cpu")
+    loaded = algorithm.load(tmp_path / "model.zip", env=pendulum(), device="cpu")
     n_updates = loaded._n_updates
     loaded.learn(60, reset_num_timesteps=False)
     assert loaded.num_timesteps == 160
     assert loaded._n_updates == n_updates + 2 * 30
     # A different number of envs gets fresh per-env state
-    wider = FastTD3.load(tmp_path / "model.zip", env=pendulum(n_envs=4))
+    wider = algorithm.load(tmp_path / "model.zip", env=pendulum(n_envs=4))
     wider.learn(40, reset_num_timesteps=False)
-    assert wider.exploration_std.shape == (4, 1)
+    assert wider.discounted_returns.shape == (4,)
+    if algorithm is FastTD3:
+        assert wider.exploration_std.shape == (4, 1)
 
 
-def test_replay_buffer_save_load(tmp_path):
-    model = small_model(learning_starts=20, n_steps=2)
+@both_algorithms
+def test_replay_buffer_save_load(tmp_path, algorithm):
+    model = small_model(algorithm=algorithm, learning_starts=20, n_steps=2)
     model.learn(100)
     model.save_replay_buffer(tmp_path / "buffer.pkl")
-    other = small_model()
+    other = small_model(algorithm=algorithm)
     other.load_replay_buffer(tmp_path / "buffer.pkl")
     for name in DeviceReplayBuffer._tensor_attributes:
         assert th.equal(getattr(model.replay_buffer, name), getattr(other.replay_buffer, name)), name
@@ -231,11 +249,12 @@ def test_replay_buffer_save_load(tmp_path):
     other.learn(40, reset_num_timesteps=False)
     assert other.replay_buffer.size() > model.replay_buffer.size()
     with pytest.raises(ValueError, match="saved for 2 envs"):
-        small_model(pendulum(n_envs=3)).load_replay_buffer(tmp_path / "buffer.pkl")
+        small_model(pendulum(n_envs=3), algorithm=algorithm).load_replay_buffer(tmp_path / "buffer.pkl")
 
 
-def test_checkpoints_of_other_versions_and_algorithms_are_refused(tmp_path):
-    model = small_model()
+@both_algorithms
+def test_checkpoints_of_other_versions_and_algorithms_are_refused(tmp_path, algorithm):
+    model = small_model(algorithm=algorithm)
     model.save(tmp_path / "model.zip")
     with zipfile.ZipFile(tmp_path / "model.zip") as archive:
         files = {name: archive.read(name) for name in archive.namelist()}
@@ -246,15 +265,16 @@ def test_checkpoints_of_other_versions_and_algorithms_are_refused(tmp_path):
         for name, content in files.items():
             archive.writestr(name, json.dumps(data) if name == "data" else content)
     with pytest.raises(ValueError, match=r"saved by sb3-fasttd3 9\.9\.9 \(checkpoint format 99\)"):
-        FastTD3.load(tmp_path / "future.zip")
+        algorithm.load(tmp_path / "future.zip")
 
     TD3("MlpPolicy", "Pendulum-v1", buffer_size=100).save(tmp_path / "td3.zip")
-    with pytest.raises(ValueError, match="not a FastTD3 checkpoint"):
-        FastTD3.load(tmp_path / "td3.zip")
+    with pytest.raises(ValueError, match=f"not a {algorithm.__name__} checkpoint"):
+        algorithm.load(tmp_path / "td3.zip")
 
 
-def test_set_env():
-    model = small_model(learning_starts=10)
+@both_algorithms
+def test_set_env(algorithm):
+    model = small_model(algorithm=algorithm, learning_starts=10)
     model.learn(20)
     model.set_env(pendulum(seed=5))
     model.learn(20, reset_num_timesteps=False)
@@ -266,52 +286,62 @@ def test_set_env():
 # ---------------------------------------------------------------------------------------- callbacks and logging
 
 
-def test_eval_and_checkpoint_callbacks(tmp_path):
-    model = small_model(learning_starts=20)
+@both_algorithms
+def test_eval_and_checkpoint_callbacks(tmp_path, algorithm):
+    model = small_model(algorithm=algorithm, learning_starts=20)
     eval_callback = EvalCallback(pendulum(1), eval_freq=25, n_eval_episodes=1, log_path=str(tmp_path / "eval"))
     checkpoint = CheckpointCallback(save_freq=25, save_path=str(tmp_path / "ckpt"), name_prefix="fasttd3")
     model.learn(100, callback=[eval_callback, checkpoint])
     assert (tmp_path / "eval" / "evaluations.npz").exists()
     saved = sorted((tmp_path / "ckpt").glob("fasttd3_*_steps.zip"))
     assert len(saved) == 2  # calls 25 and 50 of the callback: 50 and 100 transitions
-    FastTD3.load(saved[-1]).predict(np.zeros(3, dtype=np.float32))
+    algorithm.load(saved[-1]).predict(np.zeros(3, dtype=np.float32))
 
 
-def test_callback_returning_false_stops_training():
+@both_algorithms
+def test_callback_returning_false_stops_training(algorithm):
     class StopAfter(BaseCallback):
         def _on_step(self) -> bool:
             return self.n_calls < 7
 
-    model = small_model(learning_starts=0)
+    model = small_model(algorithm=algorithm, learning_starts=0)
     model.learn(1000, callback=StopAfter())
     assert model.num_timesteps == 7 * 2
 
 
-def test_logger_keys_and_progress_bar():
+@both_algorithms
+def test_logger_keys_and_progress_bar(algorithm):
     writer = RecordingWriter()
-    model = small_model(env=counter_env(n_envs=2, max_steps=5), learning_starts=0)
+    model = small_model(algorithm=algorithm, env=counter_env(n_envs=2, max_steps=5), learning_starts=0)
     model.set_logger(Logger(folder=None, output_formats=[writer]))
     model.learn(60, log_interval=2, progress_bar=True)
     keys = set().union(*writer.dumps)
     expected = {"train/critic_loss", "train/actor_loss", "train/q_mean", "train/n_updates", "rollout/ep_rew_mean", "time/fps"}
+    if algorithm is FastSAC:  # SB3 SAC's keys
+        expected |= {"train/ent_coef", "train/ent_coef_loss"}
     assert expected <= keys
     assert all(np.isfinite(dump["train/critic_loss"]) for dump in writer.dumps if "train/critic_loss" in dump)
 
 
-def test_tensorboard_logging(tmp_path):
-    model = small_model(env=counter_env(n_envs=2, max_steps=5), learning_starts=0, tensorboard_log=str(tmp_path))
+@both_algorithms
+def test_tensorboard_logging(tmp_path, algorithm):
+    model = small_model(
+        algorithm=algorithm, env=counter_env(n_envs=2, max_steps=5), learning_starts=0, tensorboard_log=str(tmp_path)
+    )
     model.learn(40, log_interval=1, tb_log_name="fasttd3")
     assert list(tmp_path.glob("fasttd3_1/events.out.tfevents.*"))
 
 
-def test_cosine_learning_rate_schedule():
-    model = small_model(learning_starts=0, policy_kwargs=dict(net_arch=[16], learning_rate_end=3e-5))
+@both_algorithms
+def test_cosine_learning_rate_schedule(algorithm):
+    model = small_model(algorithm=algorithm, learning_starts=0, policy_kwargs=dict(net_arch=[16], learning_rate_end=3e-5))
     model.learn(200)
     assert model.critic.optimizer.param_groups[0]["lr"] == pytest.approx(3e-5, rel=0.01)
     with pytest.raises(ValueError, match="needs a float learning_rate"):
-        small_model(learning_rate=lambda _: 1e-3, policy_kwargs=dict(learning_rate_end=1e-5))
+        small_model(algorithm=algorithm, learning_rate=lambda _: 1e-3, policy_kwargs=dict(learning_rate_end=1e-5))
 
 
+@both_algorithms
 @pytest.mark.parametrize(
     "kwargs",
     [
@@ -322,9 +352,9 @@ def test_cosine_learning_rate_schedule():
         dict(train_freq=3, gradient_steps=-1),
     ],
 )
-def test_variants_train(kwargs):
+def test_variants_train(kwargs, algorithm):
     writer = RecordingWriter()
-    model = small_model(learning_starts=20, **kwargs)
+    model = small_model(algorithm=algorithm, learning_starts=20, **kwargs)
     model.set_logger(Logger(folder=None, output_formats=[writer]))
     model.learn(420, log_interval=1)
     losses = [dump["train/critic_loss"] for dump in writer.dumps if "train/critic_loss" in dump]
@@ -363,9 +393,10 @@ def test_bad_spaces_and_sizes_are_refused(monkeypatch):
         FastTD3("MlpPolicy", pendulum(n_envs=2), buffer_size=10**9)
 
 
+@both_algorithms
 @pytest.mark.parametrize("nan_in, what", [("obs", "observation"), ("reward", "reward")])
-def test_non_finite_env_outputs_are_refused_before_storing(nan_in, what):
-    model = FastTD3("MlpPolicy", counter_env(n_envs=3, max_steps=50, nan_at=6, nan_in=nan_in), learning_starts=2, **SMALL)
+def test_non_finite_env_outputs_are_refused_before_storing(nan_in, what, algorithm):
+    model = algorithm("MlpPolicy", counter_env(n_envs=3, max_steps=50, nan_at=6, nan_in=nan_in), learning_starts=2, **SMALL)
     before = [p.clone() for p in model.policy.parameters()]
     with pytest.raises(ValueError, match=f"non-finite {what} from step\\(\\) for env index 1"):
         model.learn(100)
@@ -376,16 +407,18 @@ def test_non_finite_env_outputs_are_refused_before_storing(nan_in, what):
     assert any(not th.equal(a, b) for a, b in zip(before, model.policy.parameters()))  # it did train before
 
 
-def test_buffer_memory_is_checked_again_before_allocating(monkeypatch):
-    model = small_model()
+@both_algorithms
+def test_buffer_memory_is_checked_again_before_allocating(monkeypatch, algorithm):
+    model = small_model(algorithm=algorithm)
     monkeypatch.setattr(buffers, "available_memory", lambda device: 1_000)
     with pytest.raises(MemoryError):
         model.learn(10)
     assert model.replay_buffer is None
 
 
-def test_gym_env_id_and_single_env():
-    model = FastTD3("MlpPolicy", "Pendulum-v1", **SMALL, learning_starts=10)
+@both_algorithms
+def test_gym_env_id_and_single_env(algorithm):
+    model = algorithm("MlpPolicy", "Pendulum-v1", **SMALL, learning_starts=10)
     model.learn(30)
     assert model.n_envs == 1 and model._n_updates == 2 * 20
     env = gym.make("Pendulum-v1")

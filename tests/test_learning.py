@@ -1,10 +1,10 @@
-"""FastTD3 really learns: small networks solve Pendulum-v1 within a test-suite budget."""
+"""FastTD3 and FastSAC really learn: small networks solve Pendulum-v1 within a test-suite budget."""
 
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_fasttd3 import FastTD3
+from sb3_fasttd3 import FastSAC, FastTD3
 from sb3_fasttd3.envs import BatchedPendulumEnv
 
 # Measured over seeds 0-4 on a 2-core CPU (benchmarks/README.md): -135 to -214 after 20k transitions
@@ -17,7 +17,7 @@ PENDULUM = dict(
 )
 
 
-def assert_solves_pendulum(model: FastTD3, seed: int) -> None:
+def assert_solves_pendulum(model, seed: int) -> None:
     model.learn(20_000)
     eval_env = make_vec_env("Pendulum-v1", n_envs=1, seed=100 + seed)
     mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True)
@@ -35,3 +35,10 @@ def test_pendulum_is_solved_through_the_tensor_step_path():
     # Trained on the batched torch port, evaluated on gymnasium's Pendulum-v1
     model = FastTD3("MlpPolicy", BatchedPendulumEnv(num_envs=16, seed=1), seed=1, **PENDULUM)
     assert_solves_pendulum(model, seed=1)
+
+
+@pytest.mark.slow
+def test_fastsac_solves_pendulum():
+    # Its own entry (hyperparams/fastsac.yml): FastTD3's settings, the temperature learned from 0.001
+    model = FastSAC("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=16, seed=0), seed=0, **PENDULUM)
+    assert_solves_pendulum(model, seed=0)

@@ -1,4 +1,4 @@
-"""SB3's generic behaviours with FastTD3 in place of TD3 (in the patterns of SB3's own generic tests)."""
+"""SB3's generic behaviours with FastTD3 in place of TD3 and FastSAC in place of SAC (in the patterns of SB3's tests)."""
 
 import gymnasium as gym
 import numpy as np
@@ -13,8 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer
-from sb3_fasttd3.fasttd3.policies import FastTD3Policy
-from tests.test_fasttd3 import SMALL, assert_same_state, pendulum
+from tests.test_fasttd3 import SMALL, assert_same_state, both_algorithms, pendulum
 
 
 class SpaceEnv(gym.Env):
@@ -43,21 +42,27 @@ def space_env(observation_space, action_space=None, n_envs=2):
     return DummyVecEnv([lambda: SpaceEnv(observation_space, action_space) for _ in range(n_envs)])
 
 
-def model_for(env, **kwargs) -> FastTD3:
+def actor_input_size(model) -> int:
+    """:return: The number of input features of the actor's first layer."""
+    return next(module for module in model.actor.modules() if isinstance(module, th.nn.Linear)).in_features
+
+
+def model_for(env, algorithm=FastTD3, **kwargs):
     policy = "MultiInputPolicy" if isinstance(env.observation_space, spaces.Dict) else "MlpPolicy"
-    return FastTD3(policy, env, seed=0, learning_starts=16, **{**SMALL, "v_min": -20.0, "v_max": 5.0, **kwargs})
+    return algorithm(policy, env, seed=0, learning_starts=16, **{**SMALL, "v_min": -20.0, "v_max": 5.0, **kwargs})
 
 
 # ---------------------------------------------------------------------------------------- action noise
 
 
+@both_algorithms
 @pytest.mark.parametrize("noise_class", [NormalActionNoise, OrnsteinUhlenbeckActionNoise])
-def test_deterministic_training_with_action_noise(noise_class):
+def test_deterministic_training_with_action_noise(noise_class, algorithm):
     # SB3's test_deterministic_training_common: same seed, same action noise, identical parameters
     params = []
     for _ in range(2):
         noise = noise_class(np.zeros(1), 0.1 * np.ones(1))
-        model = FastTD3("MlpPolicy", pendulum(seed=3), seed=3, learning_starts=20, action_noise=noise, **SMALL)
+        model = algorithm("MlpPolicy", pendulum(seed=3), seed=3, learning_starts=20, action_noise=noise, **SMALL)
         model.learn(120)
         params.append(model.get_parameters())
     assert_same_state(params[0], params[1])
@@ -83,9 +88,10 @@ def test_action_noise_replaces_the_per_env_noise():
     assert not th.allclose(model.replay_buffer.actions[:, :10].reshape(-1, 1), deterministic, atol=1e-3)
 
 
-def test_action_noise_is_reset_for_finished_envs():
+@both_algorithms
+def test_action_noise_is_reset_for_finished_envs(algorithm):
     noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), 0.2 * np.ones(1))
-    model = FastTD3("MlpPolicy", pendulum(n_envs=2), seed=0, learning_starts=0, action_noise=noise, **SMALL)
+    model = algorithm("MlpPolicy", pendulum(n_envs=2), seed=0, learning_starts=0, action_noise=noise, **SMALL)
     model.learn(2 * 200)  # one Pendulum episode per env: both noises reset when it ends
     assert all(np.array_equal(process.noise_prev, np.zeros(1)) for process in model.action_noise.noises)
 
@@ -93,8 +99,9 @@ def test_action_noise_is_reset_for_finished_envs():
 # ---------------------------------------------------------------------------------------- arguments
 
 
-def test_tau_zero_leaves_the_targets_unchanged():
-    model = FastTD3("MlpPolicy", pendulum(), seed=0, learning_starts=0, tau=0.0, **SMALL)
+@both_algorithms
+def test_tau_zero_leaves_the_targets_unchanged(algorithm):
+    model = algorithm("MlpPolicy", pendulum(), seed=0, learning_starts=0, tau=0.0, **SMALL)
     before = [p.clone() for p in model.critic_target.parameters()]
     model.learn(60)
     assert model._n_updates > 0
@@ -108,8 +115,9 @@ class BiggerBuffer(DeviceReplayBuffer):
         self.tag = tag
 
 
-def test_replay_buffer_class_kwargs_and_memory_option():
-    model = FastTD3(
+@both_algorithms
+def test_replay_buffer_class_kwargs_and_memory_option(algorithm):
+    model = algorithm(
         "MlpPolicy", pendulum(), learning_starts=0, replay_buffer_class=BiggerBuffer, replay_buffer_kwargs=dict(tag="x"),
         optimize_memory_usage=True, **SMALL,
     )  # fmt: skip
@@ -117,21 +125,22 @@ def test_replay_buffer_class_kwargs_and_memory_option():
     assert isinstance(model.replay_buffer, BiggerBuffer) and model.replay_buffer.tag == "x"
     assert model.optimize_memory_usage is True  # stored as given: the device buffer stores each observation once anyway
     with pytest.raises(ValueError, match="replay_buffer_class must be DeviceReplayBuffer or a subclass of it"):
-        FastTD3("MlpPolicy", "NoSuchEnv-v0", replay_buffer_class=ReplayBuffer)
+        algorithm("MlpPolicy", "NoSuchEnv-v0", replay_buffer_class=ReplayBuffer)
     with pytest.raises(ValueError, match=r"replay_buffer_kwargs must not set \['n_steps'\]"):
-        FastTD3("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(n_steps=3))
+        algorithm("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(n_steps=3))
     with pytest.raises(ValueError, match=r"arguments \['tag'\] that DeviceReplayBuffer does not take"):
-        FastTD3("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(tag="x"))
+        algorithm("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(tag="x"))
     with pytest.raises(ValueError, match="handle_timeout_termination=False is not supported"):
-        FastTD3("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(handle_timeout_termination=False))
+        algorithm("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(handle_timeout_termination=False))
 
 
 # ---------------------------------------------------------------------------------------- spaces
 
 
-def test_multi_dimensional_box_actions():
+@both_algorithms
+def test_multi_dimensional_box_actions(algorithm):
     action_space = spaces.Box(-2.0, 1.0, (2, 2), np.float32)
-    model = model_for(space_env(spaces.Box(-1, 1, (3,), np.float32), action_space))
+    model = model_for(space_env(spaces.Box(-1, 1, (3,), np.float32), action_space), algorithm)
     model.learn(64)  # SpaceEnv asserts that every action has the space's shape and bounds
     single, _ = model.predict(np.zeros(3, np.float32), deterministic=True)
     batch, _ = model.predict(np.zeros((5, 3), np.float32), deterministic=True)
@@ -140,6 +149,7 @@ def test_multi_dimensional_box_actions():
     assert action_space.contains(model.actor.predict(np.zeros(3, np.float32))[0])
 
 
+@both_algorithms
 @pytest.mark.parametrize(
     "observation_space, features",
     [
@@ -149,9 +159,9 @@ def test_multi_dimensional_box_actions():
         (spaces.Box(-1, 1, (2, 3), np.float32), 6),
     ],
 )
-def test_discrete_binary_and_multi_dimensional_observations(observation_space, features):
-    model = model_for(space_env(observation_space))
-    assert model.actor.mu[0].in_features == features  # one-hot / flattened, as SB3 preprocesses them
+def test_discrete_binary_and_multi_dimensional_observations(observation_space, features, algorithm):
+    model = model_for(space_env(observation_space), algorithm)
+    assert actor_input_size(model) == features  # one-hot / flattened, as SB3 preprocesses them
     model.learn(64)
     obs = observation_space.sample()
     action, _ = model.predict(obs, deterministic=True)
@@ -162,7 +172,8 @@ def test_discrete_binary_and_multi_dimensional_observations(observation_space, f
     )
 
 
-def test_dict_observations_with_mixed_subspaces(tmp_path):
+@both_algorithms
+def test_dict_observations_with_mixed_subspaces(tmp_path, algorithm):
     observation_space = spaces.Dict(
         {
             "position": spaces.Box(-1, 1, (3,), np.float32),
@@ -171,35 +182,39 @@ def test_dict_observations_with_mixed_subspaces(tmp_path):
             "grid": spaces.MultiDiscrete([2, 3]),
         }
     )
-    model = model_for(space_env(observation_space))
+    model = model_for(space_env(observation_space), algorithm)
     assert model.policy.actor_keys == list(observation_space.spaces) and model.policy.critic_only_keys == []
-    assert model.actor.mu[0].in_features == 3 + 3 + 2 + 5
+    assert actor_input_size(model) == 3 + 3 + 2 + 5
     model.learn(64)
     model.save(tmp_path / "model.zip")
-    loaded = FastTD3.load(tmp_path / "model.zip")
+    loaded = algorithm.load(tmp_path / "model.zip")
     obs = {key: np.stack([space.sample() for _ in range(4)]) for key, space in observation_space.spaces.items()}
     assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
 
 
-def test_unsupported_spaces_are_refused_as_sb3_refuses_them():
-    # SB3's check of supported action spaces raises an AssertionError: so does FastTD3, with its own wording
+@both_algorithms
+def test_unsupported_spaces_are_refused_as_sb3_refuses_them(algorithm):
+    # SB3's check of supported action spaces raises an AssertionError: so do FastTD3 and FastSAC, with their own wording
     for error_type in (AssertionError, ValueError):
-        with pytest.raises(error_type, match=r"FastTD3 needs a continuous \(Box\) action space, got Discrete\(2\)"):
-            FastTD3("MlpPolicy", "CartPole-v1")
+        with pytest.raises(
+            error_type, match=rf"{algorithm.__name__} needs a continuous \(Box\) action space, got Discrete\(2\)"
+        ):
+            algorithm("MlpPolicy", "CartPole-v1")
     tuple_space = spaces.Tuple((spaces.Box(-1, 1, (2,)), spaces.Discrete(2)))
     with pytest.raises(AssertionError, match="takes Box, Discrete, MultiDiscrete and MultiBinary observations"):
-        FastTD3("MlpPolicy", space_env(tuple_space))
+        algorithm("MlpPolicy", space_env(tuple_space))
 
 
 # ---------------------------------------------------------------------------------------- Dict keys
 
 
-def test_a_state_key_alone_hides_nothing_from_the_actor():
+@both_algorithms
+def test_a_state_key_alone_hides_nothing_from_the_actor(algorithm):
     # Only the whole simulator pair (state + privileged_state) makes a key critic-only
     observation_space = spaces.Dict(
         {"state": spaces.Box(-1, 1, (3,), np.float32), "goal": spaces.Box(-1, 1, (2,), np.float32)}
     )
-    model = model_for(space_env(observation_space))
+    model = model_for(space_env(observation_space), algorithm)
     assert model.policy.actor_keys == ["goal", "state"] and model.policy.critic_only_keys == []
     model.learn(64)
     obs = {"state": np.zeros((8, 3), np.float32), "goal": np.random.default_rng(0).uniform(-1, 1, (8, 2)).astype(np.float32)}
@@ -207,7 +222,8 @@ def test_a_state_key_alone_hides_nothing_from_the_actor():
     assert not np.allclose(model.predict(obs, deterministic=True)[0], model.predict(other_goal, deterministic=True)[0])
 
 
-def test_the_convention_pair_makes_its_second_key_critic_only_and_says_so(capsys):
+@both_algorithms
+def test_the_convention_pair_makes_its_second_key_critic_only_and_says_so(capsys, algorithm):
     observation_space = spaces.Dict(
         {
             "policy": spaces.Box(-1, 1, (3,), np.float32),
@@ -215,7 +231,7 @@ def test_the_convention_pair_makes_its_second_key_critic_only_and_says_so(capsys
             "command": spaces.Box(-1, 1, (2,), np.float32),
         }
     )
-    model = model_for(space_env(observation_space), verbose=1)
+    model = model_for(space_env(observation_space), algorithm, verbose=1)
     assert model.policy.actor_keys == ["command", "policy"] and model.policy.critic_only_keys == ["critic"]
     assert (
         "the actor sees the keys ['command', 'policy']; the critic sees them and ['critic'] (the policy/critic convention)"
@@ -239,12 +255,13 @@ def batch_norm_stats(module) -> list[th.Tensor]:
     return [buffer.clone() for name, buffer in module.named_buffers() if "running_" in name and "features_extractor" in name]
 
 
-def test_custom_features_extractor_with_batch_norm_changes_its_statistics_only_in_training():
+@both_algorithms
+def test_custom_features_extractor_with_batch_norm_changes_its_statistics_only_in_training(algorithm):
     # As SB3's test_bn_running_stats_update: rollouts (eval mode) leave them, training steps change them
     policy_kwargs = dict(
         net_arch=[32], features_extractor_class=BatchNormExtractor, features_extractor_kwargs=dict(features_dim=8)
     )
-    model = FastTD3("MlpPolicy", pendulum(), seed=0, learning_starts=40, **{**SMALL, "policy_kwargs": policy_kwargs})
+    model = algorithm("MlpPolicy", pendulum(), seed=0, learning_starts=40, **{**SMALL, "policy_kwargs": policy_kwargs})
     actor_stats, critic_stats = batch_norm_stats(model.actor), batch_norm_stats(model.critic)
     model.learn(40)  # rollouts only (random actions, then the first policy actions), no gradient step
     model.predict(np.random.randn(16, 3).astype(np.float32))
@@ -259,9 +276,10 @@ def test_custom_features_extractor_with_batch_norm_changes_its_statistics_only_i
     assert not model.critic_target.training
 
 
-def test_shared_features_extractor_is_trained_by_the_actor_only():
+@both_algorithms
+def test_shared_features_extractor_is_trained_by_the_actor_only(algorithm):
     policy_kwargs = dict(net_arch=[32], features_extractor_class=BatchNormExtractor, share_features_extractor=True)
-    model = FastTD3("MlpPolicy", pendulum(), seed=0, learning_starts=0, **{**SMALL, "policy_kwargs": policy_kwargs})
+    model = algorithm("MlpPolicy", pendulum(), seed=0, learning_starts=0, **{**SMALL, "policy_kwargs": policy_kwargs})
     assert model.critic.features_extractor is model.actor.features_extractor
     critic_optimized = {id(p) for group in model.critic.optimizer.param_groups for p in group["params"]}
     assert not critic_optimized & {id(p) for p in model.actor.features_extractor.parameters()}
@@ -270,11 +288,12 @@ def test_shared_features_extractor_is_trained_by_the_actor_only():
     assert any(not th.equal(a, b) for a, b in zip(before, model.actor.features_extractor.parameters()))
     with pytest.raises(ValueError, match="share_features_extractor=True needs the critic to see the actor's keys only"):
         observation_space = spaces.Dict({"state": spaces.Box(-1, 1, (3,)), "privileged_state": spaces.Box(-1, 1, (3,))})
-        model_for(space_env(observation_space), policy_kwargs=dict(share_features_extractor=True))
+        model_for(space_env(observation_space), algorithm, policy_kwargs=dict(share_features_extractor=True))
 
 
-def test_actor_predict_policy_predict_and_policy_save_load(tmp_path):
-    model = FastTD3("MlpPolicy", pendulum(), seed=0, learning_starts=20, **SMALL)
+@both_algorithms
+def test_actor_predict_policy_predict_and_policy_save_load(tmp_path, algorithm):
+    model = algorithm("MlpPolicy", pendulum(), seed=0, learning_starts=20, **SMALL)
     model.learn(60)
     obs = np.random.default_rng(1).normal(size=(6, 3)).astype(np.float32)
     expected, _ = model.predict(obs, deterministic=True)
@@ -285,14 +304,15 @@ def test_actor_predict_policy_predict_and_policy_save_load(tmp_path):
     model.policy.set_training_mode(False)
     assert not model.actor.training and not model.critic.training
     model.policy.save(tmp_path / "policy.pth")
-    policy = FastTD3Policy.load(tmp_path / "policy.pth")
+    policy = type(model.policy).load(tmp_path / "policy.pth")
     assert_same_state(model.policy.state_dict(), policy.state_dict())
     assert np.array_equal(policy.predict(obs, deterministic=True)[0], expected)
 
 
-def test_multi_env_with_many_envs():
+@both_algorithms
+def test_multi_env_with_many_envs(algorithm):
     env = make_vec_env("Pendulum-v1", n_envs=8, seed=0)
-    model = FastTD3("MlpPolicy", env, seed=0, learning_starts=16, **SMALL)
+    model = algorithm("MlpPolicy", env, seed=0, learning_starts=16, **SMALL)
     model.learn(160)
     assert model.replay_buffer.observations["observation"].shape[:2] == (8, model.buffer_size // 8)
     assert model._n_updates == 2 * (160 - 16) // 8

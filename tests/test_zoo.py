@@ -1,5 +1,6 @@
 """RL Zoo integration: the literal zoo commands in subprocesses, the hook, the sampler and the shipped hyperparameters."""
 
+import importlib
 import os
 import site
 import subprocess
@@ -11,10 +12,10 @@ import pytest
 import yaml
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_fasttd3 import FastTD3
+from sb3_fasttd3 import FastSAC, FastTD3
 from sb3_fasttd3.common.vec_env import has_tensor_step
-from sb3_fasttd3.zoo import HYPERPARAMS_FILE, backend_task, make_backend_env, tuned_hyperparameters
-from sb3_fasttd3.zoo.hyperparams_opt import sample_fasttd3_params
+from sb3_fasttd3.zoo import algorithm_classes, backend_task, hyperparams_file, make_backend_env, tuned_hyperparameters
+from sb3_fasttd3.zoo.hyperparams_opt import SAMPLERS
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 HOOK_INSTALLED = any(
@@ -39,8 +40,8 @@ def run(args: list[str], cwd: Path, disable_hook: bool = False) -> subprocess.Co
     return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
 
 
-def trained_model(log_folder: Path) -> Path:
-    (model,) = log_folder.glob("fasttd3/Pendulum-v1_*/Pendulum-v1.zip")
+def trained_model(log_folder: Path, algo: str = "fasttd3") -> Path:
+    (model,) = log_folder.glob(f"{algo}/Pendulum-v1_*/Pendulum-v1.zip")
     return model
 
 
@@ -76,8 +77,26 @@ def test_literal_zoo_train_enjoy_record_video_and_continue(tmp_path):
 
 @pytest.mark.slow
 @needs_hook
-def test_zoo_optimize_runs_two_trials(tmp_path):
-    args = ["-m", "rl_zoo3.train", "--algo", "fasttd3", *TINY, "-n", "200", "-f", "logs", "-optimize"]
+def test_literal_zoo_train_and_enjoy_with_fastsac(tmp_path):
+    result = run(["-m", "rl_zoo3.train", "--algo", "fastsac", *TINY, "-n", "320", "-f", "logs"], tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "sb3_fasttd3/hyperparams/fastsac.yml" in result.stdout  # its own shipped file, without -conf
+    assert FastSAC.load(trained_model(tmp_path / "logs", "fastsac")).num_timesteps == 320
+    result = run(
+        ["-m", "rl_zoo3.enjoy", "--algo", "fastsac", "--env", "Pendulum-v1", "-f", "logs", "-n", "250", "--no-render"],
+        tmp_path,
+    )
+    assert result.returncode == 0 and "Mean reward" in result.stdout, result.stderr[-3000:]
+    video_args = ["-m", "rl_zoo3.record_video", "--algo", "fastsac", "--env", "Pendulum-v1", "-f", "logs", "-n", "100"]
+    result = run([*video_args, "-o", "videos"], tmp_path)
+    assert result.returncode == 0 and list((tmp_path / "videos").glob("*fastsac-Pendulum-v1*.mp4")), result.stderr[-3000:]
+
+
+@pytest.mark.slow
+@needs_hook
+@pytest.mark.parametrize("algo", ["fasttd3", "fastsac"])
+def test_zoo_optimize_runs_two_trials(tmp_path, algo):
+    args = ["-m", "rl_zoo3.train", "--algo", algo, *TINY, "-n", "200", "-f", "logs", "-optimize"]
     args += ["--n-trials", "2", "--n-jobs", "1", "--sampler", "random", "--pruner", "none"]
     args += ["--n-evaluations", "1", "--eval-episodes", "1", "--no-optim-plots"]
     result = run(args, tmp_path)
@@ -123,45 +142,50 @@ def test_the_hook_does_not_import_torch_at_start():
     assert result.stdout.strip() == "False False"
 
 
-@pytest.mark.parametrize("seed", range(12))
-def test_sampled_hyperparameters_build_a_model(seed):
+@pytest.mark.parametrize("algo", ["fasttd3", "fastsac"])
+@pytest.mark.parametrize("seed", range(8))
+def test_sampled_hyperparameters_build_a_model(seed, algo):
     trial = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=seed)).ask()
-    kwargs = sample_fasttd3_params(trial, n_actions=1, n_envs=4, additional_args={})
-    assert kwargs["v_min"] < kwargs["v_max"] and kwargs["std_min"] <= kwargs["std_max"]
-    model = FastTD3("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4), buffer_size=4000, **kwargs)
+    kwargs = SAMPLERS[algo](trial, n_actions=1, n_envs=4, additional_args={})
+    assert kwargs["v_min"] < kwargs["v_max"]
+    if algo == "fasttd3":
+        assert kwargs["std_min"] <= kwargs["std_max"]
+    model = algorithm_classes()[algo]("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4), buffer_size=4000, **kwargs)
     assert model.batch_size >= 4
 
 
-def test_every_cpu_entry_builds_a_model():
-    with open(HYPERPARAMS_FILE) as file:
+@pytest.mark.parametrize("algo", ["fasttd3", "fastsac"])
+def test_every_cpu_entry_builds_a_model(algo):
+    with open(hyperparams_file(algo)) as file:
         env_ids = list(yaml.safe_load(file))
+    algorithm = algorithm_classes()[algo]
     for env_id in env_ids:
-        entry = tuned_hyperparameters(env_id)
+        entry = tuned_hyperparameters(env_id, algo=algo)
         if env_id.startswith("playground/"):
             # (JAX compilation takes minutes: checked in test_playground.py) the arguments alone
-            FastTD3(entry.policy, None, **entry.kwargs, _init_setup_model=False)
+            algorithm(entry.policy, None, **entry.kwargs, _init_setup_model=False)
             continue
         make = make_backend_env if backend_task(env_id) else (lambda env_id, n_envs, seed: make_vec_env(env_id, n_envs, seed))
         env = make(env_id, entry.n_envs, seed=0)
-        model = FastTD3(entry.policy, env, **entry.kwargs)
+        model = algorithm(entry.policy, env, **entry.kwargs)
         assert model.n_envs == entry.n_envs, env_id
         env.close()
 
 
-def test_gpu_entries_are_valid():
-    from sb3_fasttd3.hyperparams.gpu import hyperparams
-
+@pytest.mark.parametrize("algo, module", [("fasttd3", "gpu"), ("fasttd3", "fasttd3_gpu"), ("fastsac", "fastsac_gpu")])
+def test_gpu_entries_are_valid(algo, module):
+    hyperparams = importlib.import_module(f"sb3_fasttd3.hyperparams.{module}").hyperparams
     assert {
         "playground/T1JoystickFlatTerrain",
         "playground/G1JoystickFlatTerrain",
         "envpool/Humanoid-v5",
     } <= hyperparams.keys()
     for env_id in hyperparams:
-        entry = tuned_hyperparameters(env_id, gpu=True)
+        entry = tuned_hyperparameters(env_id, gpu=True, algo=algo)
         assert entry.kwargs["batch_size"] == 32768 and entry.n_envs >= 128, env_id
-        FastTD3(entry.policy, None, **entry.kwargs, _init_setup_model=False)
-    with pytest.raises(KeyError, match="No FastTD3 hyperparameters for 'CartPole-v1'"):
-        tuned_hyperparameters("CartPole-v1")
+        algorithm_classes()[algo](entry.policy, None, **entry.kwargs, _init_setup_model=False)
+    with pytest.raises(KeyError, match=f"No {algo} hyperparameters for 'CartPole-v1'"):
+        tuned_hyperparameters("CartPole-v1", algo=algo)
 
 
 def test_prefixed_env_ids_make_batched_envs():

@@ -173,7 +173,7 @@ def mlp_forward(layers: nn.Sequential, *inputs: th.Tensor, fused: frozenset[th.d
 
 def _fusable(modules: list[nn.Module], i: int) -> bool:
     """:return: Whether ``modules[i]`` is a ``Linear`` with a bias followed by a ``ReLU``."""
+    if i + 1 >= len(modules):
+        return False
     module = modules[i]
-    return (
-        isinstance(module, nn.Linear) and module.bias is not None and i + 1 < len(modules) and type(modules[i + 1]) is nn.ReLU
-    )
+    return isinstance(module, nn.Linear) and module.bias is not None and type(modules[i + 1]) is nn.ReLU

@@ -15,17 +15,26 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.save_util import open_path
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TrainFreq, TrainFrequencyUnit
+from stable_baselines3.common.type_aliases import (
+    GymEnv,
+    MaybeCallback,
+    PyTorchObs,
+    RolloutReturn,
+    Schedule,
+    TrainFreq,
+    TrainFrequencyUnit,
+)
 from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, should_collect_more_steps
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_fasttd3.common.acceleration import CompiledFunction, resolve_amp, resolve_compile_mode
-from sb3_fasttd3.common.buffers import DeviceReplayBuffer, check_buffer_size, observation_shapes
+from sb3_fasttd3.common.acceleration import CompiledFunction, autocast, resolve_amp, resolve_compile_mode
+from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples, check_buffer_size, observation_shapes
+from sb3_fasttd3.common.distributional import categorical_projection, expectation, pessimistic_distribution
 from sb3_fasttd3.common.normalization import RewardScaler
 from sb3_fasttd3.common.policies import FastPolicy
 from sb3_fasttd3.common.rollout import VecEnvStepper, check_finite
 from sb3_fasttd3.common.type_aliases import TensorObs
-from sb3_fasttd3.common.utils import CosineSchedule, DeviceMeans, to_device
+from sb3_fasttd3.common.utils import CosineSchedule, DeviceMeans, to_device, weighted_mean
 from sb3_fasttd3.common.validation import check_spaces
 from sb3_fasttd3.version import __version__
 
@@ -72,6 +81,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         replay_buffer_kwargs: dict[str, Any] | None,
         optimize_memory_usage: bool,
         n_steps: int,
+        use_cdq: bool,
         num_atoms: int,
         v_min: float,
         v_max: float,
@@ -118,6 +128,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             if hasattr(self, "action_space") and not isinstance(self.action_space, spaces.Box):
                 check_spaces(type(self).__name__, self.observation_space, self.action_space)
             raise
+        self.use_cdq = use_cdq
         self.num_atoms = num_atoms
         self.v_min = v_min
         self.v_max = v_max
@@ -366,6 +377,50 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         th._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)
         if self._critic_batch_norm_stats:
             th._foreach_copy_(self._critic_target_batch_norm_stats, self._critic_batch_norm_stats)
+
+    def _target_actions(self, next_obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor | None]:
+        """
+        :param next_obs: Normalised next observations (in the networks' dtype)
+        :return: The scaled actions at which the critic targets are evaluated, and a per-sample shift of
+            the target's values before discounting (``None`` for none; an entropy bonus for SAC)
+        """
+        raise NotImplementedError
+
+    def _critic_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Cross-entropy of the twin C51 critics against the projected target distribution: the target
+        critics' distribution at ``(s', a')`` (:meth:`_target_actions`), shifted to
+        ``R + gamma^k * (z + shift)`` and projected onto the support; with clipped double Q, per sample the
+        projected distribution of the twin with the smaller expectation is the target of both.
+
+        :return: The loss (summed over twins, weighted mean over the batch) and the mean expected Q
+        """
+        support = self.critic.support
+        normalize = self.policy.obs_normalizer
+        with autocast(self.device, self._use_amp):
+            obs = normalize(data.observations, self._network_dtype)
+            with th.no_grad():
+                next_obs = normalize(data.next_observations, self._network_dtype)
+                returns = self.reward_scaler(data.rewards) if self.normalize_reward else data.rewards
+                next_actions, value_shift = self._target_actions(next_obs)
+                if value_shift is not None:
+                    returns = returns + data.discounts * value_shift
+                next_probs = self.critic_target(next_obs, next_actions).softmax(dim=-1)  # [n_critics, batch, atoms]
+                target = categorical_projection(next_probs, returns, data.discounts, support)
+                if self.use_cdq:
+                    # Per sample, the projected distribution of the twin with the smaller expectation, for both twins
+                    target = pessimistic_distribution(target, support)
+            log_probs = self.critic(obs, data.actions).log_softmax(dim=-1)  # [n_critics, batch, atoms], fp32
+        cross_entropy = -(target * log_probs).sum(dim=-1).sum(dim=0)  # [batch], summed over twins
+        critic_loss = weighted_mean(cross_entropy, data.weights)
+        with th.no_grad():
+            q_mean = weighted_mean(expectation(log_probs.exp(), support).mean(dim=0), data.weights)
+        return critic_loss, q_mean
+
+    def _twin_q_values(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """:return: The twins' expected values of ``actions``: their minimum with clipped double Q, else their mean."""
+        q_values = self.critic.q_values(obs, actions)  # [n_critics, batch], fp32
+        return q_values.min(dim=0).values if self.use_cdq else q_values.mean(dim=0)
 
     def dump_logs(self) -> None:
         # Training statistics accumulate on the device and are read once per log dump

@@ -46,6 +46,11 @@ def to_device(obs: np.ndarray | th.Tensor | dict[str, Any], device: th.device, d
     return th.as_tensor(obs, dtype=dtype, device=device)
 
 
+def weighted_mean(values: th.Tensor, weights: th.Tensor) -> th.Tensor:
+    """:return: The mean of ``values`` weighted by ``weights`` (0 for samples to ignore), over the batch."""
+    return (values * weights).sum() / weights.sum().clamp(min=1.0)
+
+
 @contextlib.contextmanager
 def frozen(parameters: list[nn.Parameter]) -> Iterator[None]:
     """

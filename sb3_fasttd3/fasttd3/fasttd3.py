@@ -3,15 +3,14 @@ from typing import Any, ClassVar, TypeVar
 import torch as th
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 
 from sb3_fasttd3.common.acceleration import autocast
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples
-from sb3_fasttd3.common.distributional import categorical_projection, expectation, pessimistic_distribution
 from sb3_fasttd3.common.off_policy_algorithm import FastOffPolicyAlgorithm
 from sb3_fasttd3.common.policies import DistributionalCritic
 from sb3_fasttd3.common.type_aliases import TensorObs
-from sb3_fasttd3.common.utils import frozen
+from sb3_fasttd3.common.utils import frozen, weighted_mean
 from sb3_fasttd3.common.validation import ArgumentChecker, check_off_policy_arguments, check_replay_buffer_arguments
 from sb3_fasttd3.fasttd3.policies import Actor, FastTD3Policy, MlpPolicy, MultiInputPolicy
 
@@ -159,6 +158,7 @@ class FastTD3(FastOffPolicyAlgorithm):
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,
             n_steps=n_steps,
+            use_cdq=use_cdq,
             num_atoms=num_atoms,
             v_min=v_min,
             v_max=v_max,
@@ -178,7 +178,6 @@ class FastTD3(FastOffPolicyAlgorithm):
         self.target_noise_clip = target_noise_clip
         self.std_min = std_min
         self.std_max = std_max
-        self.use_cdq = use_cdq
         if _init_setup_model:
             # (A model being loaded is checked against its saved sizes when learn() allocates its buffer)
             self._check_sizes()
@@ -248,44 +247,18 @@ class FastTD3(FastOffPolicyAlgorithm):
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
 
-    def _critic_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, th.Tensor]:
-        """
-        Cross-entropy of the twin C51 critics against the projected target distribution.
-
-        :return: The loss (summed over twins, weighted mean over the batch) and the mean expected Q
-        """
-        support = self.critic.support
-        weight_sum = data.weights.sum().clamp(min=1.0)
-        normalize = self.policy.obs_normalizer
-        with autocast(self.device, self._use_amp):
-            obs = normalize(data.observations, self._network_dtype)
-            with th.no_grad():
-                next_obs = normalize(data.next_observations, self._network_dtype)
-                returns = self.reward_scaler(data.rewards) if self.normalize_reward else data.rewards
-                # Target policy smoothing; the target action comes from the online actor (no target actor)
-                noise = (th.randn_like(data.actions) * self.target_policy_noise).clamp(
-                    -self.target_noise_clip, self.target_noise_clip
-                )
-                next_actions = (self.actor(next_obs) + noise).clamp(-1.0, 1.0)
-                next_probs = self.critic_target(next_obs, next_actions).softmax(dim=-1)  # [n_critics, batch, atoms]
-                target = categorical_projection(next_probs, returns, data.discounts, support)
-                if self.use_cdq:
-                    # Per sample, the projected distribution of the twin with the smaller expectation, for both twins
-                    target = pessimistic_distribution(target, support)
-            log_probs = self.critic(obs, data.actions).log_softmax(dim=-1)  # [n_critics, batch, atoms], fp32
-        cross_entropy = -(target * log_probs).sum(dim=-1).sum(dim=0)  # [batch], summed over twins
-        critic_loss = (cross_entropy * data.weights).sum() / weight_sum
-        with th.no_grad():
-            q_mean = (expectation(log_probs.exp(), support).mean(dim=0) * data.weights).sum() / weight_sum
-        return critic_loss, q_mean
+    def _target_actions(self, next_obs: PyTorchObs) -> tuple[th.Tensor, None]:
+        # Target policy smoothing; the target action comes from the online actor (no target actor)
+        scaled_actions = self.actor(next_obs)
+        noise = th.randn_like(scaled_actions, dtype=th.float32) * self.target_policy_noise
+        return (scaled_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1.0, 1.0), None
 
     def _actor_loss(self, data: DeviceReplaySamples) -> th.Tensor:
         """:return: Minus the twins' expected value of the actor's actions (their min with CDQ, else their mean)."""
         with autocast(self.device, self._use_amp):
             obs = self.policy.obs_normalizer(data.observations, self._network_dtype)
-            q_values = self.critic.q_values(obs, self.actor(obs))  # [n_critics, batch], fp32
-        q_values = q_values.min(dim=0).values if self.use_cdq else q_values.mean(dim=0)
-        return -(q_values * data.weights).sum() / data.weights.sum().clamp(min=1.0)
+            q_values = self._twin_q_values(obs, self.actor(obs))
+        return -weighted_mean(q_values, data.weights)
 
     # ------------------------------------------------------------------ SB3 hooks
 

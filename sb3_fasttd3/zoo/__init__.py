@@ -1,6 +1,7 @@
-"""RL Zoo integration: FastTD3 as ``--algo fasttd3`` of ``rl_zoo3.train``, ``enjoy``, ``record_video`` and ``-optimize``.
+"""RL Zoo integration: FastTD3 and FastSAC as ``--algo fasttd3`` / ``--algo fastsac`` of ``rl_zoo3.train``,
+``enjoy``, ``record_video`` and ``-optimize``.
 
-:func:`register` adds FastTD3 to rl_zoo3's tables. It runs automatically when rl_zoo3 is imported
+:func:`register` adds the algorithms to rl_zoo3's tables. It runs automatically when rl_zoo3 is imported
 (through the ``sb3_fasttd3_zoo_hook`` import hook installed with the package), or explicitly with
 ``python -m sb3_fasttd3.zoo train|enjoy|record_video ...``, which also works in editable installs.
 
@@ -12,18 +13,32 @@ or ``--env playground/CheetahRun`` make the zoo create one batched VecEnv of ``n
 
 import inspect
 import sys
+from pathlib import Path
 from typing import Any, NamedTuple
 
 from sb3_fasttd3 import hyperparams
 from sb3_fasttd3.envs import make_envpool_env, make_playground_env
 
-ALGO_NAME = "fasttd3"
-#: The tuned hyperparameters, used when no ``-conf`` file is given
-HYPERPARAMS_FILE = hyperparams.path("fasttd3.yml")
-#: The paper-scale (GPU) entries, also ``-conf sb3_fasttd3.hyperparams.gpu``
-GPU_HYPERPARAMS_FILE = hyperparams.path("fasttd3_gpu.yml")
+#: The ``--algo`` names of the package's algorithms
+ALGORITHMS = ("fasttd3", "fastsac")
 #: Env-id prefix -> the function that makes a batched VecEnv of that backend (which imports it when called)
 BACKENDS = {"envpool": make_envpool_env, "playground": make_playground_env}
+
+
+def hyperparams_file(algo: str = "fasttd3", gpu: bool = False) -> Path:
+    """:return: The tuned file of ``algo`` (used when no ``-conf`` is given), or its paper-scale (GPU) file."""
+    return hyperparams.path(f"{algo}_gpu.yml" if gpu else f"{algo}.yml")
+
+
+#: FastTD3's tuned and paper-scale files
+HYPERPARAMS_FILE, GPU_HYPERPARAMS_FILE = hyperparams_file("fasttd3"), hyperparams_file("fasttd3", gpu=True)
+
+
+def algorithm_classes() -> dict[str, type]:
+    """:return: The algorithm class of each ``--algo`` name."""
+    from sb3_fasttd3 import FastSAC, FastTD3
+
+    return {"fasttd3": FastTD3, "fastsac": FastSAC}
 
 
 class TunedEntry(NamedTuple):
@@ -35,19 +50,19 @@ class TunedEntry(NamedTuple):
     kwargs: dict[str, Any]
 
 
-def tuned_hyperparameters(env_id: str, gpu: bool = False) -> TunedEntry:
+def tuned_hyperparameters(env_id: str, gpu: bool = False, algo: str = "fasttd3") -> TunedEntry:
     """
-    The entry of ``hyperparams/fasttd3.yml`` (or of ``fasttd3_gpu.yml``) for ``env_id``, with its
+    The entry of ``hyperparams/<algo>.yml`` (or of ``<algo>_gpu.yml``) for ``env_id``, with its
     ``policy_kwargs`` string evaluated as RL Zoo does.
 
     :raises KeyError: If the file has no entry for ``env_id``, listing the ones it has
     """
     from torch import nn
 
-    path = GPU_HYPERPARAMS_FILE if gpu else HYPERPARAMS_FILE
+    path = hyperparams_file(algo, gpu)
     entries = hyperparams.load(path.name)
     if env_id not in entries:
-        raise KeyError(f"No FastTD3 hyperparameters for {env_id!r} in {path}; entries: {sorted(entries)}")
+        raise KeyError(f"No {algo} hyperparameters for {env_id!r} in {path}; entries: {sorted(entries)}")
     kwargs = dict(entries[env_id])
     policy, n_envs, n_timesteps = kwargs.pop("policy"), kwargs.pop("n_envs", 1), int(float(kwargs.pop("n_timesteps")))
     if isinstance(kwargs.get("policy_kwargs"), str):
@@ -87,16 +102,15 @@ def _register_backend_ids(argv: list[str]) -> None:
 
 def register() -> None:
     """
-    Add FastTD3 to the parts of rl_zoo3 that are loaded (idempotent): the ``ALGOS`` table, the
-    Optuna sampler and converter tables, and ``ExperimentManager``'s default hyperparameter file.
+    Add the algorithms to the parts of rl_zoo3 that are loaded (idempotent): the ``ALGOS`` table, the
+    Optuna sampler and converter tables, and ``ExperimentManager``'s default hyperparameter files.
     """
-    from sb3_fasttd3 import FastTD3
-
     # A module can be in sys.modules while it is still being executed: look its tables up with getattr
     utils = sys.modules.get("rl_zoo3.utils")
     algos = getattr(utils, "ALGOS", None)
     if algos is not None:
-        algos.setdefault(ALGO_NAME, FastTD3)
+        for name, algorithm in algorithm_classes().items():
+            algos.setdefault(name, algorithm)
         _register_backend_ids(sys.argv)
     create_test_env = getattr(utils, "create_test_env", None)
     if create_test_env is not None and not getattr(create_test_env, "_fasttd3_backends", False):
@@ -104,14 +118,15 @@ def register() -> None:
 
     hyperparams_opt = sys.modules.get("rl_zoo3.hyperparams_opt")
     if hasattr(hyperparams_opt, "HYPERPARAMS_CONVERTER"):
-        from sb3_fasttd3.zoo.hyperparams_opt import convert_fasttd3_params, sample_fasttd3_params
+        from sb3_fasttd3.zoo.hyperparams_opt import CONVERTERS, SAMPLERS
 
-        hyperparams_opt.HYPERPARAMS_SAMPLER.setdefault(ALGO_NAME, sample_fasttd3_params)
-        hyperparams_opt.HYPERPARAMS_CONVERTER.setdefault(ALGO_NAME, convert_fasttd3_params)
+        for name in ALGORITHMS:
+            hyperparams_opt.HYPERPARAMS_SAMPLER.setdefault(name, SAMPLERS[name])
+            hyperparams_opt.HYPERPARAMS_CONVERTER.setdefault(name, CONVERTERS[name])
 
     experiment_manager = getattr(sys.modules.get("rl_zoo3.exp_manager"), "ExperimentManager", None)
     if experiment_manager is not None and not getattr(experiment_manager, "_fasttd3_defaults", False):
-        _default_to_fasttd3_hyperparams(experiment_manager)
+        _default_to_shipped_hyperparams(experiment_manager)
 
 
 def _with_backends_for_test_envs(create_test_env):
@@ -126,10 +141,10 @@ def _with_backends_for_test_envs(create_test_env):
     return wrapped
 
 
-def _default_to_fasttd3_hyperparams(experiment_manager: type) -> None:
+def _default_to_shipped_hyperparams(experiment_manager: type) -> None:
     """
-    Make ``ExperimentManager`` read FastTD3's shipped hyperparameter file when no ``-conf`` is given,
-    and create the envs of prefixed ids with their batched backend.
+    Make ``ExperimentManager`` read the algorithm's shipped hyperparameter file when no ``-conf`` is
+    given, and create the envs of prefixed ids with their batched backend.
     """
     original_init = experiment_manager.__init__
     signature = inspect.signature(original_init)
@@ -137,8 +152,9 @@ def _default_to_fasttd3_hyperparams(experiment_manager: type) -> None:
 
     def __init__(self, *args, **kwargs):
         bound = signature.bind(self, *args, **kwargs)
-        if bound.arguments.get("algo") == ALGO_NAME and bound.arguments.get("config") is None:
-            bound.arguments["config"] = str(HYPERPARAMS_FILE)
+        algo = bound.arguments.get("algo")
+        if algo in ALGORITHMS and bound.arguments.get("config") is None:
+            bound.arguments["config"] = str(hyperparams_file(algo))
         original_init(*bound.args, **bound.kwargs)
 
     def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False):

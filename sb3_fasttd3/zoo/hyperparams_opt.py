@@ -1,4 +1,4 @@
-"""Optuna search space of FastTD3 for ``python -m rl_zoo3.train --algo fasttd3 -optimize``."""
+"""Optuna search spaces of FastTD3 and FastSAC for ``python -m rl_zoo3.train --algo fasttd3|fastsac -optimize``."""
 
 from typing import Any
 
@@ -15,6 +15,54 @@ NET_ARCHS = {
 }
 
 
+def _sample_shared_params(trial: optuna.Trial) -> dict[str, Any]:
+    """The search space both algorithms share: optimisation, n-step returns, value support, discount, networks."""
+    return {
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
+        "batch_size_pow": trial.suggest_int("batch_size_pow", 8, 14),
+        "gradient_steps": trial.suggest_int("gradient_steps", 1, 8),
+        "n_steps": trial.suggest_categorical("n_steps", [1, 3, 5]),
+        "v_bound_log10": trial.suggest_float("v_bound_log10", 1.0, 4.0),
+        "support": trial.suggest_categorical("support", list(SUPPORTS)),
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.001, 0.05, log=True),
+        "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
+    }
+
+
+def _convert_shared_params(params: dict[str, Any]) -> dict[str, Any]:
+    """The support is ``SUPPORTS[support]`` scaled by ``10 ** v_bound_log10``."""
+    bound = round(10 ** params["v_bound_log10"], 1)
+    low, high = SUPPORTS[params["support"]]
+    return {
+        "learning_rate": params["learning_rate"],
+        "batch_size": 2 ** params["batch_size_pow"],
+        "gradient_steps": params["gradient_steps"],
+        "n_steps": params["n_steps"],
+        "v_min": low * bound,
+        "v_max": high * bound,
+        "gamma": 1.0 - params["one_minus_gamma"],
+        "policy_kwargs": {"net_arch": NET_ARCHS[params["net_arch"]]},
+    }
+
+
+def _sampled(trial: optuna.Trial, params: dict[str, Any], convert, n_envs: int) -> dict[str, Any]:
+    hyperparams = convert(params)
+    # A batch smaller than the number of envs is refused
+    hyperparams["batch_size"] = max(hyperparams["batch_size"], n_envs)
+    for key in ("batch_size", "gamma", "v_min", "v_max"):
+        trial.set_user_attr(key, hyperparams[key])
+    return hyperparams
+
+
+def convert_fasttd3_params(params: dict[str, Any]) -> dict[str, Any]:
+    """Sampled (or stored) Optuna parameters as FastTD3 arguments; ``std_max = std_min + std_range``."""
+    return {
+        **_convert_shared_params(params),
+        "std_min": params["std_min"],
+        "std_max": params["std_min"] + params["std_range"],
+    }
+
+
 def sample_fasttd3_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """
     Sample FastTD3 hyperparameters: learning rate, batch size, gradient steps, n-step returns,
@@ -26,43 +74,33 @@ def sample_fasttd3_params(trial: optuna.Trial, n_actions: int, n_envs: int, addi
     :param additional_args: Unused (HER is not supported)
     :return: FastTD3 constructor arguments
     """
-    params = {
-        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
-        "batch_size_pow": trial.suggest_int("batch_size_pow", 8, 14),
-        "gradient_steps": trial.suggest_int("gradient_steps", 1, 8),
-        "n_steps": trial.suggest_categorical("n_steps", [1, 3, 5]),
-        "std_min": trial.suggest_float("std_min", 0.001, 0.2, log=True),
-        "std_range": trial.suggest_float("std_range", 0.1, 0.8),
-        "v_bound_log10": trial.suggest_float("v_bound_log10", 1.0, 4.0),
-        "support": trial.suggest_categorical("support", list(SUPPORTS)),
-        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.001, 0.05, log=True),
-        "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
-    }
-    hyperparams = convert_fasttd3_params(params)
-    # A batch smaller than the number of envs is refused by FastTD3
-    hyperparams["batch_size"] = max(hyperparams["batch_size"], n_envs)
-    for key in ("batch_size", "gamma", "std_max", "v_min", "v_max"):
-        trial.set_user_attr(key, hyperparams[key])
-    return hyperparams
+    params = _sample_shared_params(trial)
+    params["std_min"] = trial.suggest_float("std_min", 0.001, 0.2, log=True)
+    params["std_range"] = trial.suggest_float("std_range", 0.1, 0.8)
+    return _sampled(trial, params, convert_fasttd3_params, n_envs)
 
 
-def convert_fasttd3_params(params: dict[str, Any]) -> dict[str, Any]:
+def convert_fastsac_params(params: dict[str, Any]) -> dict[str, Any]:
+    """Sampled (or stored) Optuna parameters as FastSAC arguments; the temperature starts at ``ent_coef_init``."""
+    return {**_convert_shared_params(params), "ent_coef": f"auto_{params['ent_coef_init']:.3g}"}
+
+
+def sample_fastsac_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """
-    Turn sampled (or stored) Optuna parameters into FastTD3 arguments.
+    Sample FastSAC hyperparameters: those FastTD3 shares (learning rate, batch size, gradient steps,
+    n-step returns, value support, discount, network size) and the temperature's initial value.
 
-    The support is ``SUPPORTS[support]`` scaled by ``10 ** v_bound_log10``; ``std_max = std_min + std_range``.
+    :param trial: The Optuna trial
+    :param n_actions: Action dimension (unused: the target entropy is -n_actions)
+    :param n_envs: Number of envs (the batch is at least one sample per env)
+    :param additional_args: Unused (HER is not supported)
+    :return: FastSAC constructor arguments
     """
-    bound = round(10 ** params["v_bound_log10"], 1)
-    low, high = SUPPORTS[params["support"]]
-    return {
-        "learning_rate": params["learning_rate"],
-        "batch_size": 2 ** params["batch_size_pow"],
-        "gradient_steps": params["gradient_steps"],
-        "n_steps": params["n_steps"],
-        "std_min": params["std_min"],
-        "std_max": params["std_min"] + params["std_range"],
-        "v_min": low * bound,
-        "v_max": high * bound,
-        "gamma": 1.0 - params["one_minus_gamma"],
-        "policy_kwargs": {"net_arch": NET_ARCHS[params["net_arch"]]},
-    }
+    params = _sample_shared_params(trial)
+    params["ent_coef_init"] = trial.suggest_float("ent_coef_init", 1e-4, 1e-1, log=True)
+    return _sampled(trial, params, convert_fastsac_params, n_envs)
+
+
+#: The sampler and the converter of each ``--algo``
+SAMPLERS = {"fasttd3": sample_fasttd3_params, "fastsac": sample_fastsac_params}
+CONVERTERS = {"fasttd3": convert_fasttd3_params, "fastsac": convert_fastsac_params}
