@@ -34,6 +34,8 @@ LABELS = {
     "fasttd3-8envs-2x512": "FastTD3, 8 envs, 2 steps of 512",
     "fasttd3-compile": "FastTD3, compile=True",
     "fasttd3-eager": "FastTD3, eager beside compile seed 2",
+    "fasttd3-paired": "FastTD3, beside FastSAC (same load)",
+    "fastsac": "FastSAC",
     "td3": "SB3 TD3",
     "sac": "SB3 SAC",
     "tqc": "sb3-contrib TQC",

@@ -3,6 +3,7 @@
 # (a 2-core machine: one core per run), results in benchmarks/results/<task>/.
 #   bash benchmarks/run_learning.sh            # everything (about 6 hours on 2 cores)
 #   bash benchmarks/run_learning.sh lane1      # one lane
+#   bash benchmarks/run_learning.sh fastsac    # FastSAC against FastTD3 (about 1.5 hours)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -64,9 +65,22 @@ lane2() {
     variant eager HalfCheetah-v5 2 540 60 compile=False
 }
 
+# FastSAC against FastTD3: each pair side by side (one core each, the same load), FastTD3 as fasttd3-paired
+fastsac_against_fasttd3() {
+    for seed in 0 1 2; do
+        run fastsac HalfCheetah-v5 $seed 540 60 &
+        variant paired HalfCheetah-v5 $seed 540 60 &
+        wait
+    done
+    run fastsac Humanoid-v5 0 3600 &
+    variant paired Humanoid-v5 0 3600 120 &
+    wait
+}
+
 case "${1:-all}" in
     lane1) lane1 ;;
     lane2) lane2 ;;
-    all) lane1 & lane2 & wait ;;
+    fastsac) fastsac_against_fasttd3 ;;
+    all) lane1 & lane2 & wait; fastsac_against_fasttd3 ;;
 esac
 python benchmarks/plot.py

@@ -34,13 +34,13 @@ def main() -> None:
     assert "sb3_fasttd3.common.off_policy_algorithm" in imported and "sb3_fasttd3.hyperparams.gpu" in imported, imported
 
     # The helpers of the examples and the quick start
-    from sb3_fasttd3.hyperparams import load
     from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_fasttd3 import FastTD3
     from sb3_fasttd3.common.callbacks import ProgressLogCallback
     from sb3_fasttd3.common.evaluation import evaluate_batched
     from sb3_fasttd3.envs import BatchedPendulumEnv
+    from sb3_fasttd3.hyperparams import load
     from sb3_fasttd3.zoo import tuned_hyperparameters
 
     for file_name, gpu in (("fasttd3.yml", False), ("fasttd3_gpu.yml", True)):

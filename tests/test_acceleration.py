@@ -37,7 +37,8 @@ def test_bf16_and_fp32_losses_agree():
         model._use_amp = use_amp
         model.critic.zero_grad(set_to_none=True)
         th.manual_seed(1)  # same target smoothing noise
-        critic_loss, q_mean = model._critic_loss(data)
+        critic_loss, stats = model._critic_loss(data)
+        q_mean = stats["q_mean"]
         critic_loss.backward()
         actor_loss = model._actor_loss(data)
         gradient = th.cat([p.grad.flatten() for p in model.critic.parameters()])

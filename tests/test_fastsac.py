@@ -34,11 +34,12 @@ def test_the_entropy_regularised_target_on_a_hand_worked_case():
         discounts=th.full((batch,), 0.5),
         weights=th.ones(batch),
     )
-    loss, q_mean = model._critic_loss(data)
+    loss, stats = model._critic_loss(data)
     target = th.tensor([0.02, 0.51, 0.47])
     expected = -2 * (target * th.tensor([0.1, 0.6, 0.3]).log()).sum()  # cross-entropy summed over the twins
     assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
-    assert q_mean.item() == pytest.approx(-0.1 + 0.3, rel=1e-5)  # the critics' expectation
+    assert stats["q_mean"].item() == pytest.approx(-0.1 + 0.3, rel=1e-5)  # the critics' expectation
+    assert stats["target_mass_below_support"] == 0 and stats["target_mass_above_support"] == 0
     # A termination (discount 0) keeps only the reward, no entropy bonus: every atom moves to 0.3,
     # which splits 0.7 / 0.3 between the atoms 0 and 1
     loss, _ = model._critic_loss(data._replace(discounts=th.zeros(batch)))

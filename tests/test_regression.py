@@ -2,13 +2,21 @@
 
 The digests were recorded from commit 279e5f4 (before the algorithm was separated from its plumbing),
 with its fused Linear+ReLU kernels off in float32 (``FUSE_LINEAR_RELU = False`` there), which is the
-float32 default since. A change of one of them means a change of behaviour: say so, and why, before
-recording new figures.
+float32 default since. The runs happen in a subprocess whose CPU kernels are pinned (PORTABLE_KERNELS:
+AVX2 code paths of ATen and oneDNN, MKL's conditional numerical reproducibility), so that the bits do
+not depend on which x86 CPU runs them (an AVX-512 or an AMX machine would otherwise sum in another
+order). A change of a digest means a change of behaviour: say so, and why, before recording new figures.
+
+    python -m tests.test_regression   # prints the digests (set PORTABLE_KERNELS in the environment first)
 """
 
 import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
-import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -40,18 +48,35 @@ def trained(name: str) -> FastTD3:
     return FastTD3("MlpPolicy", env, seed=3, n_steps=2, learning_starts=8, **FP32, policy_kwargs=SMALL_NETS).learn(120)
 
 
-@pytest.mark.parametrize(
-    "name, digest",
-    [
-        ("pendulum-nstep-reward-scaling", "6ced30c0d82c7be7"),
-        ("asymmetric-dict", "b86d9fbd4239463e"),
-        ("tensor-env-no-cdq", "530c1386fa266e44"),
-        ("terminations-nstep", "17e789bf2dd521a2"),
-    ],
-)
-def test_seeded_training_gives_the_pinned_parameters(name, digest):
-    model = trained(name)
+#: Digests of the trained actor, critic and critic target parameters, recorded from 279e5f4
+PINNED = {
+    "pendulum-nstep-reward-scaling": "301c72e8a38d2fa1",
+    "asymmetric-dict": "32d81880f4fae40e",
+    "tensor-env-no-cdq": "c33993754e9a54d8",
+    "terminations-nstep": "83d93c03bc7915a6",
+}
+#: CPU kernels that give the same bits on any x86 CPU with AVX2
+PORTABLE_KERNELS = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_CBWR": "COMPATIBLE"}
+
+
+def digest(model: FastTD3) -> str:
     tensors = [*model.actor.parameters(), *model.critic.parameters(), *model.critic_target.parameters()]
-    data = b"".join(tensor.detach().cpu().contiguous().numpy().tobytes() for tensor in tensors)
-    assert hashlib.sha256(data).hexdigest()[:16] == digest
     assert all(th.isfinite(tensor).all() for tensor in tensors)
+    return hashlib.sha256(b"".join(tensor.detach().cpu().contiguous().numpy().tobytes() for tensor in tensors)).hexdigest()[
+        :16
+    ]
+
+
+def test_seeded_training_gives_the_pinned_parameters():
+    repository = Path(__file__).resolve().parent.parent
+    environment = {**os.environ, **PORTABLE_KERNELS, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(repository)}
+    result = subprocess.run(
+        [sys.executable, "-m", "tests.test_regression"], cwd=repository, env=environment, capture_output=True, text=True
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert json.loads(result.stdout.splitlines()[-1]) == PINNED
+
+
+if __name__ == "__main__":
+    th.set_num_threads(1)
+    print(json.dumps({name: digest(trained(name)) for name in PINNED}))

@@ -1,20 +1,19 @@
 """The machinery FastTD3 and FastSAC share: device buffer, rollouts, normalisers, logging and checkpoints."""
 
 import io
-import json
 import pathlib
+import pickle
 import warnings
-import zipfile
+from collections.abc import Iterable, Iterator
 from typing import Any, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.save_util import open_path
 from stable_baselines3.common.type_aliases import (
     GymEnv,
     MaybeCallback,
@@ -29,19 +28,41 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_fasttd3.common.acceleration import CompiledFunction, autocast, resolve_amp, resolve_compile_mode
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples, check_buffer_size, observation_shapes
+from sb3_fasttd3.common.checkpoints import (
+    CHECKPOINT_FORMAT,
+    CheckpointError,
+    atomic_file,
+    capture_rng_states,
+    check_checkpoint,
+    final_path,
+    restore_rng_states,
+)
 from sb3_fasttd3.common.distributional import categorical_projection, expectation, pessimistic_distribution
+from sb3_fasttd3.common.env_state import restore_vec_env, snapshot_vec_env
+from sb3_fasttd3.common.health import (
+    CHECK_INTERVAL,
+    SUPPORT_CLIPPED_LIMIT,
+    TrainingDivergedError,
+    TrainingHealth,
+    non_finite_parameters,
+)
 from sb3_fasttd3.common.normalization import RewardScaler
 from sb3_fasttd3.common.policies import FastPolicy
-from sb3_fasttd3.common.rollout import VecEnvStepper, check_finite
+from sb3_fasttd3.common.rollout import (
+    NonFiniteActionsError,
+    RolloutStep,
+    VecEnvStepper,
+    check_finite,
+    check_observation_shapes,
+)
 from sb3_fasttd3.common.type_aliases import TensorObs
-from sb3_fasttd3.common.utils import CosineSchedule, DeviceMeans, to_device, weighted_mean
+from sb3_fasttd3.common.utils import CosineSchedule, DeviceMeans, interrupts_deferred, to_device, weighted_mean
 from sb3_fasttd3.common.validation import check_spaces
+from sb3_fasttd3.common.vec_env import to_numpy
 from sb3_fasttd3.version import __version__
 
 SelfFastOffPolicyAlgorithm = TypeVar("SelfFastOffPolicyAlgorithm", bound="FastOffPolicyAlgorithm")
 
-#: Version of the layout of saved models; a checkpoint with another one is refused at load time
-CHECKPOINT_FORMAT = 1
 #: Slots per env when ``buffer_size=None``, and vector steps of random actions when ``learning_starts=None``
 DEFAULT_SLOTS_PER_ENV = 10240
 DEFAULT_WARMUP_STEPS = 10
@@ -138,6 +159,15 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self.compile = compile
         self._fasttd3_checkpoint_format = CHECKPOINT_FORMAT
         self._fasttd3_version = __version__
+        self._fasttd3_algorithm = type(self).__name__
+        # Set by save() for the file only: the random generators' states and the envs' snapshot
+        self._rng_states: dict[str, Any] | None = None
+        self._env_snapshot: dict[str, Any] | None = None
+        # Steps (and episodes) of the current rollout already collected, so that a run saved in a
+        # callback during a rollout resumes it where it was (0 between rollouts)
+        self._rollout_position = (0, 0)
+        # The file the last save() wrote (named when training diverges)
+        self._last_checkpoint: str | None = None
         self._last_obs_tensor: TensorObs | None = None
         if self.env is not None:
             check_spaces(type(self).__name__, self.observation_space, self.action_space)
@@ -199,10 +229,11 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         # Per-env discounted returns, for reward scaling (saved with the model)
         self.discounted_returns = th.zeros(self.n_envs, device=self.device)
         self._train_stats = DeviceMeans()
+        self._health = TrainingHealth(self.device)
+        self._next_health_check = self._n_updates + CHECK_INTERVAL
         self._convert_train_freq()
         self._use_amp = resolve_amp(self.amp, self.device)
         self._compile_mode = resolve_compile_mode(self.compile)
-        # CUDA graphs replay into fixed buffers: each gradient step is marked as a new step
         self._cudagraph_steps = self._compile_mode in ("reduce-overhead", "max-autotune") and self.device.type == "cuda"
         self._setup_compiled_functions()
 
@@ -274,6 +305,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         if envs_reset:
             # The envs were reset: the episodes in the buffer end where they were interrupted
             self.replay_buffer.interrupt_episodes()
+            check_observation_shapes(self._last_obs, self.observation_space, self.n_envs, "reset()")
             check_finite(self._last_obs, "observation", "reset()")  # type: ignore[arg-type]
         if envs_reset or self._last_obs_tensor is None:
             self._last_obs_tensor = to_device(self._last_obs, self.device)  # type: ignore[arg-type]
@@ -308,65 +340,97 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
 
         Actions are uniform random before ``learning_starts``, then those of
         :meth:`_exploration_actions`; ``action_noise``, when given, is added to them (as in SB3).
+        Each vector step completes all its bookkeeping before the callbacks run (and a Ctrl-C waits
+        for it), so that a model saved by a callback, or after an interruption, is consistent and
+        resumes the rollout where it was.
         """
         self.policy.set_training_mode(False)
-        num_collected_steps, num_collected_episodes = 0, 0
+        num_collected_steps, num_collected_episodes = self._rollout_position
         assert train_freq.frequency > 0, "Should at least collect one step or episode."
         if env.num_envs > 1:
             assert train_freq.unit == TrainFrequencyUnit.STEP, "You must use only one env when doing episodic training."
 
         callback.on_rollout_start()
-        continue_training = True
         while should_collect_more_steps(train_freq, num_collected_steps, num_collected_episodes):
-            obs = self._last_obs_tensor
-            assert obs is not None
-            self.policy.update_normalizer(obs)
-            with th.no_grad():
-                if self.num_timesteps < learning_starts:
-                    scaled_actions = 2.0 * th.rand((env.num_envs, self.policy.action_dim), device=self.device) - 1.0
-                else:
-                    scaled_actions = self._exploration_actions(obs)
-                if action_noise is not None:
-                    noise = th.as_tensor(action_noise(), dtype=th.float32, device=self.device)
-                    scaled_actions = (scaled_actions + noise.reshape(scaled_actions.shape)).clamp(-1.0, 1.0)
-                actions = self.policy.unscale_action_tensor(scaled_actions)
-
-            step = self._env_stepper.step(actions)
-            replay_buffer.store(obs, step.next_obs, scaled_actions, step.rewards, step.terminations, step.truncations)
-            self._last_obs, self._last_obs_tensor = step.env_obs, step.last_obs
-            ended = step.terminations | step.truncations
-            self._on_episodes_end(ended)
-            if self.normalize_reward:
-                self.discounted_returns = self.gamma * self.discounted_returns + step.rewards
-                self.reward_scaler.update(self.discounted_returns)
-                self.discounted_returns = self.discounted_returns * (~ended)
-
-            self.num_timesteps += env.num_envs
-            num_collected_steps += 1
+            with interrupts_deferred():
+                step = self._rollout_step(env, replay_buffer, action_noise, learning_starts)
+                num_collected_steps += 1
+                num_collected_episodes += int(step.dones.sum())
+                self._rollout_position = (num_collected_steps, num_collected_episodes)
             # SB3's names for callbacks that read the rollout's locals
             new_obs, rewards, dones, infos = step.env_obs, step.env_rewards, step.dones, step.infos
             callback.update_locals(locals())
             if not callback.on_step():
                 return RolloutReturn(num_collected_steps * env.num_envs, num_collected_episodes, continue_training=False)
-
-            self._update_info_buffer(infos, dones)
-            self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-            n_finished = int(dones.sum())
-            if n_finished > 0:
-                num_collected_episodes += n_finished
-                episodes_before = self._episode_num
-                self._episode_num += n_finished
-                if action_noise is not None:
-                    finished = np.flatnonzero(dones).tolist()
-                    action_noise.reset(**(dict(indices=finished) if env.num_envs > 1 else {}))
-                # Dump once when the episode count passes a multiple of log_interval
-                if log_interval is not None and self._episode_num // log_interval > episodes_before // log_interval:
-                    self.dump_logs()
+            # Dump once when the episode count passes a multiple of log_interval
+            episodes_before = self._episode_num - int(dones.sum())
+            if log_interval is not None and self._episode_num // log_interval > episodes_before // log_interval:
+                self.dump_logs()
 
         callback.on_rollout_end()
-        return RolloutReturn(num_collected_steps * env.num_envs, num_collected_episodes, continue_training)
+        self._rollout_position = (0, 0)
+        return RolloutReturn(num_collected_steps * env.num_envs, num_collected_episodes, continue_training=True)
+
+    def _rollout_step(
+        self, env: VecEnv, replay_buffer: DeviceReplayBuffer, action_noise: ActionNoise | None, learning_starts: int
+    ) -> RolloutStep:
+        """One vector step: act, step the envs, store the transitions, and update every per-env and counting state."""
+        obs = self._last_obs_tensor
+        assert obs is not None
+        self.policy.update_normalizer(obs)
+        with th.no_grad():
+            if self.num_timesteps < learning_starts:
+                scaled_actions = 2.0 * th.rand((env.num_envs, self.policy.action_dim), device=self.device) - 1.0
+            else:
+                scaled_actions = self._exploration_actions(obs)
+            if action_noise is not None:
+                noise = th.as_tensor(action_noise(), dtype=th.float32, device=self.device)
+                scaled_actions = (scaled_actions + noise.reshape(scaled_actions.shape)).clamp(-1.0, 1.0)
+            actions = self.policy.unscale_action_tensor(scaled_actions)
+
+        try:
+            step = self._env_stepper.step(actions)
+        except NonFiniteActionsError:
+            # Usually non-finite weights: say so, naming the loss and the update where it began
+            self._check_training_health()
+            raise
+        replay_buffer.store(obs, step.next_obs, scaled_actions, step.rewards, step.terminations, step.truncations)
+        self._last_obs, self._last_obs_tensor = step.env_obs, step.last_obs
+        ended = step.terminations | step.truncations
+        self._on_episodes_end(ended)
+        if self.normalize_reward:
+            self.discounted_returns = self.gamma * self.discounted_returns + step.rewards
+            self.reward_scaler.update(self.discounted_returns)
+            self.discounted_returns = self.discounted_returns * (~ended)
+
+        self.num_timesteps += env.num_envs
+        self._update_info_buffer(step.infos, step.dones)
+        self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+        n_finished = int(step.dones.sum())
+        if n_finished > 0:
+            self._episode_num += n_finished
+            if action_noise is not None:
+                finished = np.flatnonzero(step.dones).tolist()
+                action_noise.reset(**(dict(indices=finished) if env.num_envs > 1 else {}))
+        return step
 
     # ------------------------------------------------------------------ training
+
+    def _gradient_steps(self, gradient_steps: int, batch_size: int) -> Iterator[DeviceReplaySamples]:
+        """
+        Count and yield the batch of each of ``gradient_steps`` gradient steps. A Ctrl-C during a step is
+        raised when the step is done, so that an interrupted model is never left between a critic and an
+        actor update (or a critic update and its Polyak step).
+        """
+        assert self.replay_buffer is not None
+        for _ in range(gradient_steps):
+            with interrupts_deferred():
+                self._n_updates += 1
+                data = self.replay_buffer.sample(batch_size)
+                if self._cudagraph_steps:
+                    # CUDA graphs replay into fixed buffers: each gradient step is marked as a new step
+                    th.compiler.cudagraph_mark_step_begin()
+                yield data
 
     def _update_critic_target(self) -> None:
         """
@@ -386,14 +450,16 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         """
         raise NotImplementedError
 
-    def _critic_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, th.Tensor]:
+    def _critic_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, dict[str, th.Tensor]]:
         """
         Cross-entropy of the twin C51 critics against the projected target distribution: the target
         critics' distribution at ``(s', a')`` (:meth:`_target_actions`), shifted to
         ``R + gamma^k * (z + shift)`` and projected onto the support; with clipped double Q, per sample the
         projected distribution of the twin with the smaller expectation is the target of both.
 
-        :return: The loss (summed over twins, weighted mean over the batch) and the mean expected Q
+        :return: The loss (summed over twins, weighted mean over the batch), and statistics: the mean
+            expected Q, and the shares of the target mass that fell below and above the support (clipped
+            to its ends: a support too small for the task's returns shows there)
         """
         support = self.critic.support
         normalize = self.policy.obs_normalizer
@@ -414,15 +480,79 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         cross_entropy = -(target * log_probs).sum(dim=-1).sum(dim=0)  # [batch], summed over twins
         critic_loss = weighted_mean(cross_entropy, data.weights)
         with th.no_grad():
-            q_mean = weighted_mean(expectation(log_probs.exp(), support).mean(dim=0), data.weights)
-        return critic_loss, q_mean
+            shifted = returns.unsqueeze(-1) + data.discounts.unsqueeze(-1) * support  # [batch, atoms]
+            stats = {
+                "q_mean": weighted_mean(expectation(log_probs.exp(), support).mean(dim=0), data.weights),
+                "target_mass_below_support": weighted_mean(
+                    (next_probs * (shifted < support[0])).sum(-1).mean(0), data.weights
+                ),
+                "target_mass_above_support": weighted_mean(
+                    (next_probs * (shifted > support[-1])).sum(-1).mean(0), data.weights
+                ),
+            }
+        return critic_loss, stats
 
     def _twin_q_values(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """:return: The twins' expected values of ``actions``: their minimum with clipped double Q, else their mean."""
         q_values = self.critic.q_values(obs, actions)  # [n_critics, batch], fp32
         return q_values.min(dim=0).values if self.use_cdq else q_values.mean(dim=0)
 
+    def _record_training(self, **values: th.Tensor) -> None:
+        """
+        Add a gradient step's losses and statistics (0-d tensors) to the means logged under ``train/``,
+        note non-finite losses on the device, and read that record every ``CHECK_INTERVAL`` updates.
+        """
+        self._train_stats.add(**values)
+        self._health.record(self._n_updates, **{name: value for name, value in values.items() if name.endswith("_loss")})
+        if self._n_updates >= self._next_health_check:
+            self._next_health_check = self._n_updates + CHECK_INTERVAL
+            self._check_training_health()
+
+    def _check_training_health(self) -> None:
+        """
+        :raises TrainingDivergedError: If a loss or a parameter went non-finite (naming which, the first update at
+            which a loss did, and the last checkpoint), or if the critic targets fell mostly outside the support
+        """
+        problems = [f"the {name.replace('_', ' ')} became NaN or infinite at update {update}" for name, update in
+                    self._health.first_non_finite().items()]  # fmt: skip
+        parameters = non_finite_parameters({"critic": self.critic, "actor": self.actor, "critic_target": self.critic_target})
+        if parameters:
+            problems.append(f"non-finite parameters: {parameters}")
+        checkpoint = f"last checkpoint saved: {self._last_checkpoint}" if self._last_checkpoint else "no checkpoint was saved"
+        if problems:
+            raise TrainingDivergedError(
+                f"{type(self).__name__} stopped training at update {self._n_updates}: {'; '.join(problems)} ({checkpoint}). "
+                "Usual causes: a learning rate too high, rewards of very large magnitude (normalize_reward=True), "
+                "observations with extreme values"
+            )
+        means = self._train_stats.means()
+        if self._train_stats.count("q_mean") < 100:
+            return
+        for end, key in (("below", "target_mass_below_support"), ("above", "target_mass_above_support")):
+            if means.get(key, 0.0) > SUPPORT_CLIPPED_LIMIT:
+                raise TrainingDivergedError(
+                    f"{type(self).__name__} stopped training at update {self._n_updates}: {means[key]:.0%} of the critic "
+                    f"targets' mass fell {end} the support [v_min={self.v_min}, v_max={self.v_max}] over the last "
+                    f"{self._train_stats.count(key)} updates ({checkpoint}). The support is too small for this task's "
+                    "returns: widen v_min / v_max to the range of the discounted returns, or scale the rewards "
+                    "(normalize_reward=True)"
+                )
+
+    def learn(
+        self: SelfFastOffPolicyAlgorithm,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "run",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfFastOffPolicyAlgorithm:
+        super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+        self._check_training_health()
+        return self
+
     def dump_logs(self) -> None:
+        self._check_training_health()
         # Training statistics accumulate on the device and are read once per log dump
         for name, value in self._train_stats.pop().items():
             self.logger.record(f"train/{name}", value)
@@ -442,6 +572,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             "_critic_batch_norm_stats",
             "_critic_target_batch_norm_stats",
             "_train_stats",
+            "_health",
             "_last_obs_tensor",
             "_use_amp",
             "_compile_mode",
@@ -460,6 +591,38 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "actor.optimizer", "critic.optimizer", "reward_scaler"], ["discounted_returns"]
 
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        SB3's ``save``, plus what an exact resume needs (the random generators' states, the envs'
+        snapshot where they have one, the position in the current rollout), written to a temporary file
+        renamed into place: a crash or Ctrl-C during a save leaves the previous file intact.
+        """
+        self._rng_states = capture_rng_states(self.device)
+        self._env_snapshot = snapshot_vec_env(self.env)
+        # Device tensors from tensor-step envs: kept on the host, as SB3 keeps numpy observations
+        if self._last_obs is not None:
+            self._last_obs = to_numpy(to_device(self._last_obs, self.device))  # type: ignore[assignment]
+        if isinstance(path, (str, pathlib.Path)):
+            with atomic_file(path, "zip") as temporary:
+                super().save(temporary, exclude, include)
+            self._last_checkpoint = str(final_path(path, "zip"))
+        else:
+            super().save(path, exclude, include)
+        self._rng_states = self._env_snapshot = None
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """SB3's ``save_replay_buffer``, written to a temporary file renamed into place (never half-written)."""
+        if isinstance(path, (str, pathlib.Path)):
+            with atomic_file(path, "pkl") as temporary:
+                super().save_replay_buffer(temporary)
+        else:
+            super().save_replay_buffer(path)
+
     @classmethod
     def load(  # type: ignore[override]
         cls: type[SelfFastOffPolicyAlgorithm],
@@ -471,8 +634,34 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         force_reset: bool = True,
         **kwargs,
     ) -> SelfFastOffPolicyAlgorithm:
-        _check_checkpoint_format(path, cls.__name__)
-        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        """
+        SB3's ``load``, after checking the file (a checkpoint of this algorithm in this package's format,
+        for the env's spaces). With ``force_reset=False`` and an env that was snapshotted at save time,
+        the envs are put back into their saved state, so that ``learn(n, reset_num_timesteps=False)``
+        continues the saved run exactly on CPU; the random generators' states are restored too.
+        """
+        spaces_of = cls._wrap_env(maybe_make_env(env, 0), 0) if env is not None else None
+        check_checkpoint(
+            path,
+            cls.__name__,
+            None if spaces_of is None else spaces_of.observation_space,
+            None if spaces_of is None else spaces_of.action_space,
+        )
+        model = super().load(path, spaces_of, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if model._rng_states is not None:
+            restore_rng_states(model._rng_states)
+        if model.env is not None and not force_reset:
+            problem = "it was saved without one" if model._env_snapshot is None else None
+            problem = problem or restore_vec_env(model.env, model._env_snapshot)
+            if problem is not None:
+                # The saved last observation does not match the envs' state: they start new episodes instead
+                model._last_obs = None
+                warnings.warn(
+                    f"The envs' state could not be restored ({problem}): they are reset at the next learn() "
+                    "(new episodes; the learning state is restored exactly)"
+                )
+        model._rng_states = model._env_snapshot = None
+        return model
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """
@@ -480,38 +669,21 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
 
         :param path: Path to the pickled replay buffer
         :param truncate_last_traj: Unused (only meaningful for ``HerReplayBuffer``)
+        :raises CheckpointError: For a file that is not a replay buffer, a truncated one, or one of another model
         """
-        super().load_replay_buffer(path, truncate_last_traj)
+        try:
+            super().load_replay_buffer(path, truncate_last_traj)
+        except (pickle.UnpicklingError, EOFError, ValueError, AttributeError, IndexError) as error:
+            raise CheckpointError(
+                f"{path} is not a replay buffer saved by save_replay_buffer(), or it is truncated or damaged "
+                f"({type(error).__name__}: {error})"
+            ) from error
         buffer = self.replay_buffer
         if not isinstance(buffer, DeviceReplayBuffer):
-            raise ValueError(f"Expected a DeviceReplayBuffer, got {type(buffer).__name__}")
+            raise CheckpointError(f"{path} holds a {type(buffer).__name__}, not a DeviceReplayBuffer saved by this package")
         if buffer.n_envs != self.n_envs or buffer.obs_shapes != observation_shapes(self.observation_space):
-            raise ValueError(
+            raise CheckpointError(
                 f"The replay buffer was saved for {buffer.n_envs} envs with observations {buffer.obs_shapes}, "
                 f"but this model has {self.n_envs} envs with {observation_shapes(self.observation_space)}"
             )
         buffer.to(self.device)
-
-
-def _check_checkpoint_format(path: str | pathlib.Path | io.BufferedIOBase, algorithm: str) -> None:
-    """Refuse, with the versions involved, a zip that is not a checkpoint of this package's format."""
-    file = open_path(path, "r", verbose=0, suffix="zip")
-    start = file.tell()
-    try:
-        with zipfile.ZipFile(file) as archive:
-            data = json.loads(archive.read("data")) if "data" in archive.namelist() else {}
-    finally:
-        if isinstance(path, (str, pathlib.Path)):
-            file.close()
-        else:
-            file.seek(start)
-    saved_format = data.get("_fasttd3_checkpoint_format")
-    saved_version = data.get("_fasttd3_version", "unknown")
-    if saved_format is None:
-        raise ValueError(f"{path} is not a {algorithm} checkpoint (no sb3-fasttd3 checkpoint format in its data)")
-    if saved_format != CHECKPOINT_FORMAT:
-        raise ValueError(
-            f"{path} was saved by sb3-fasttd3 {saved_version} (checkpoint format {saved_format}); "
-            f"this sb3-fasttd3 {__version__} reads format {CHECKPOINT_FORMAT}. "
-            f"Load it with sb3-fasttd3=={saved_version}."
-        )

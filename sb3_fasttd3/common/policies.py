@@ -21,6 +21,43 @@ DEFAULT_NET_ARCH = {"pi": [512, 256, 128], "qf": [1024, 512, 256]}
 ASYMMETRIC_KEY_CONVENTIONS = (("state", "privileged_state"), ("policy", "critic"))
 
 
+class FastActor(BasePolicy):
+    """
+    Base of the actors: an SB3 ``BasePolicy`` (``actor.predict(obs)`` works as for SB3's actors) that
+    holds the policy's observation normaliser. ``forward`` takes observations already preprocessed and
+    normalised (which the algorithms compute once per batch for all networks); ``_predict`` raw ones.
+
+    :param observation_space: The observation space (its actor keys are read)
+    :param action_space: The action space
+    :param features_extractor: Network to extract features from the actor's observation keys
+    :param obs_normalizer: The policy's observation normaliser
+    :param fused: Dtypes in which Linear+ReLU layers run fused (see :func:`~sb3_fasttd3.common.fused.fused_dtypes`)
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        features_extractor: BaseFeaturesExtractor,
+        obs_normalizer: ObservationNormalizer,
+        fused: frozenset[th.dtype] = frozenset(),
+    ):
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=False, squash_output=True
+        )
+        self.obs_normalizer = obs_normalizer
+        self.fused = fused
+        self.action_dim = get_action_dim(action_space)
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """:return: Actions scaled to [-1, 1], ``[batch, action_dim]``, of preprocessed, normalised observations."""
+        raise NotImplementedError
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        # Only the actor keys are read: critic-only (privileged) observations never reach the actor
+        return self(self.obs_normalizer(observation), deterministic)
+
+
 class DistributionalCritic(BaseModel):
     """
     ``n_critics`` independent C51 critics ("twins"): each maps ``(features(obs), action)`` to logits
@@ -185,7 +222,7 @@ class FastPolicy(BasePolicy):
         With AdamW, ``weight_decay`` defaults to 0.1; with Adam or AdamW, ``fused`` defaults to True
     """
 
-    actor: BasePolicy
+    actor: FastActor
     critic: DistributionalCritic
     critic_target: DistributionalCritic
 
@@ -273,9 +310,12 @@ class FastPolicy(BasePolicy):
         """:return: A features extractor of the observation keys ``keys`` (all of a non-Dict space for ``None``)."""
         return self.features_extractor_class(subspace(self.observation_space, keys), **self.features_extractor_kwargs)
 
-    def make_actor(self, features_extractor: BaseFeaturesExtractor, net_arch: list[int]) -> BasePolicy:
+    def make_actor(self, features_extractor: BaseFeaturesExtractor, net_arch: list[int]) -> FastActor:
         """:return: The actor network, reading ``features_extractor``'s features of the normalised actor keys."""
         raise NotImplementedError
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self.actor._predict(observation, deterministic)
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> DistributionalCritic:
         """:return: A twin C51 critic, with ``features_extractor`` (shared) or a new one of the critic's keys."""

@@ -4,6 +4,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_fasttd3.common.type_aliases import TensorObs
@@ -25,6 +26,10 @@ class RolloutStep(NamedTuple):
     env_rewards: Any
 
 
+class NonFiniteActionsError(ValueError):
+    """The policy produced NaN or infinite actions (the envs were not stepped with them)."""
+
+
 def check_finite(values: np.ndarray | dict[str, np.ndarray], what: str, origin: str) -> None:
     """Refuse NaN or infinite env outputs before they reach the buffer (and the weights)."""
     items = values.items() if isinstance(values, dict) else [(None, values)]
@@ -36,6 +41,21 @@ def check_finite(values: np.ndarray | dict[str, np.ndarray], what: str, origin: 
             raise ValueError(
                 f"The env returned a non-finite {name} from {origin} for env index {bad_envs[0]} "
                 f"(all bad env indices: {bad_envs.tolist()}): {array[bad_envs[0]]}"
+            )
+
+
+def check_observation_shapes(obs: Any, observation_space: spaces.Space, n_envs: int, origin: str) -> None:
+    """Refuse observations whose shape is not the observation space's (an env whose observations change shape)."""
+    parts = observation_space.spaces if isinstance(observation_space, spaces.Dict) else {None: observation_space}
+    for key, space in parts.items():
+        value = obs if key is None else obs.get(key) if isinstance(obs, dict) else None
+        shape = None if value is None else tuple(value.shape)
+        if shape != (n_envs, *space.shape):
+            name = "observation" if key is None else f"observation {key!r}"
+            raise ValueError(
+                f"The env returned an {name} of shape {shape} from {origin}, but its observation space {space} "
+                f"has shape {tuple(space.shape)} ({n_envs} envs: {(n_envs, *space.shape)}): an env whose observations "
+                "change shape cannot be trained on"
             )
 
 
@@ -54,6 +74,7 @@ class VecEnvStepper:
         self.device = device
         self.uses_tensor_step = has_tensor_step(env)
         self._action_shape = env.action_space.shape
+        self._observation_space = env.observation_space
 
     def step(self, actions: th.Tensor) -> RolloutStep:
         """
@@ -65,7 +86,12 @@ class VecEnvStepper:
 
     def _step_numpy(self, actions: th.Tensor) -> RolloutStep:
         """Step an ordinary VecEnv; ``info["terminal_observation"]`` gives the true final observations."""
-        new_obs, rewards, dones, infos = self.env.step(actions.cpu().numpy())
+        host_actions = actions.cpu().numpy()
+        if not np.isfinite(host_actions).all():
+            raise NonFiniteActionsError(
+                f"The policy produced non-finite actions: {host_actions[~np.isfinite(host_actions)][:4]}"
+            )
+        new_obs, rewards, dones, infos = self.env.step(host_actions)
         truncated = truncation_flags(dones, infos)
         next_obs = new_obs
         if dones.any():
@@ -79,6 +105,7 @@ class VecEnvStepper:
                         next_obs[key][index] = terminal_obs[key]
                 else:
                     next_obs[index] = terminal_obs
+        check_observation_shapes(new_obs, self._observation_space, self.env.num_envs, "step()")
         check_finite(new_obs, "observation", "step()")
         check_finite(next_obs, "terminal observation", "step()")
         check_finite(rewards, "reward", "step()")
@@ -97,11 +124,14 @@ class VecEnvStepper:
     def _step_tensors(self, actions: th.Tensor) -> RolloutStep:
         """
         Step an env of the tensor-step protocol: the data stays on the device. The only host
-        transfer is one small tensor per step (the done flags with a non-finite check), needed
-        for SB3's episode bookkeeping and callbacks; episode returns follow when episodes end.
+        transfer is one small tensor per step (the done flags with the non-finite checks of the
+        actions and the step), needed for SB3's episode bookkeeping and callbacks; episode returns
+        follow when episodes end.
         """
         env, device = self.env, self.device
+        bad_actions = ~th.isfinite(actions).flatten(1).all(dim=1)
         step = env.step_tensors(actions)  # type: ignore[attr-defined]
+        check_observation_shapes(step.observations, self._observation_space, env.num_envs, "step_tensors()")
         next_obs, last_obs = to_device(step.final_observations, device), to_device(step.observations, device)
         rewards = to_device(step.rewards, device)
         terminations, truncations = step.terminations.to(device).bool(), step.truncations.to(device).bool()
@@ -110,7 +140,11 @@ class VecEnvStepper:
         for value in (next_obs, last_obs):
             for tensor in value.values() if isinstance(value, dict) else [value]:
                 non_finite |= ~th.isfinite(tensor).flatten(1).all(dim=1)
-        dones, bad = th.stack([ended, non_finite]).cpu().numpy()
+        dones, bad, bad_actions = th.stack([ended, non_finite, bad_actions.to(device)]).cpu().numpy()
+        if bad_actions.any():
+            raise NonFiniteActionsError(
+                f"The policy produced non-finite actions for env indices {np.flatnonzero(bad_actions).tolist()}"
+            )
         if bad.any():
             bad_envs = np.flatnonzero(bad)
             raise ValueError(

@@ -2,6 +2,8 @@
 
 import contextlib
 import math
+import signal
+import threading
 from collections.abc import Iterator
 from typing import Any
 
@@ -66,6 +68,29 @@ def frozen(parameters: list[nn.Parameter]) -> Iterator[None]:
             parameter.requires_grad_(True)
 
 
+@contextlib.contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """
+    Within the block, a Ctrl-C (SIGINT) is held back and raised as ``KeyboardInterrupt`` when the
+    block ends, so that a step of training is never left half-done (e.g. a transition stored but
+    not counted). Only in the main thread, and only while Python's default SIGINT handler is installed.
+    """
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield
+        return
+    received: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if received:
+        raise KeyboardInterrupt
+
+
 class DeviceMeans:
     """
     Means of named training statistics, accumulated on the device without a host
@@ -83,12 +108,21 @@ class DeviceMeans:
             self._sums[name] = self._sums[name] + value if name in self._sums else value.clone()
             self._counts[name] = self._counts.get(name, 0) + 1
 
-    def pop(self) -> dict[str, float]:
-        """:return: The mean of every statistic since the last call (one host transfer), then starts anew."""
+    def count(self, name: str) -> int:
+        """:return: How many values ``name`` has had since the last :meth:`pop`."""
+        return self._counts.get(name, 0)
+
+    def means(self) -> dict[str, float]:
+        """:return: The mean of every statistic since the last :meth:`pop` (one host transfer)."""
         names = list(self._sums)
         if not names:
             return {}
         sums = th.stack([self._sums[name].float() for name in names]).tolist()
+        return {name: total / self._counts[name] for name, total in zip(names, sums)}
+
+    def pop(self) -> dict[str, float]:
+        """:return: The means since the last call, then starts anew."""
+        means = self.means()
         self._sums.clear()
-        counts, self._counts = self._counts, {}
-        return {name: total / counts[name] for name, total in zip(names, sums)}
+        self._counts.clear()
+        return means

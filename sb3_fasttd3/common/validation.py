@@ -1,11 +1,17 @@
 """Checks of the algorithms' arguments, made before any env is created or memory allocated."""
 
 import inspect
+import math
 import numbers
+import os
 from typing import Any
 
+import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
 
 from sb3_fasttd3.common.acceleration import AMP_CHOICES, COMPILE_MODES
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, check_timeout_handling
@@ -82,38 +88,142 @@ class ArgumentChecker:
             raise ValueError(f"Invalid {self.algorithm} arguments: " + "; ".join(self.problems))
 
 
-def check_off_policy_arguments(
-    checker: ArgumentChecker,
-    buffer_size: int | None,
-    learning_starts: int | None,
-    batch_size: int,
-    tau: float,
-    gamma: float,
-    gradient_steps: int,
-    n_steps: int,
-    num_atoms: int,
-    v_min: float,
-    v_max: float,
-    amp: bool | str,
-    compile: bool | str,
-) -> None:
-    """Record the problems of the arguments FastTD3 and FastSAC share."""
-    if buffer_size is not None:
-        checker.number("buffer_size", buffer_size, 1, integer=True)
-    if learning_starts is not None:
-        checker.number("learning_starts", learning_starts, 0, integer=True)
-    checker.number("batch_size", batch_size, 1, integer=True)
-    checker.number("tau", tau, 0.0, 1.0)
-    checker.number("gamma", gamma, 0.0, 1.0, low_open=True)
-    checker.number("gradient_steps", gradient_steps, -1, integer=True)
-    checker.number("n_steps", n_steps, 1, integer=True)
-    checker.number("num_atoms", num_atoms, 2, integer=True)
+def check_off_policy_arguments(checker: ArgumentChecker, algorithm: type, arguments: dict[str, Any]) -> None:
+    """
+    Record the problems of the arguments FastTD3 and FastSAC share.
+
+    :param checker: Where the problems go
+    :param algorithm: The algorithm class (for its policy aliases)
+    :param arguments: The algorithm's constructor arguments by name (its ``locals()`` on entry)
+    """
+    check_policy(checker, algorithm, arguments["policy"], arguments["policy_kwargs"])
+    learning_rate = arguments["learning_rate"]
+    if not callable(learning_rate):
+        checker.number("learning_rate", learning_rate, 0.0, low_open=True)
+    for name, low in (("buffer_size", 1), ("learning_starts", 0)):
+        if arguments[name] is not None:
+            checker.number(name, arguments[name], low, integer=True)
+    checker.number("batch_size", arguments["batch_size"], 1, integer=True)
+    checker.number("tau", arguments["tau"], 0.0, 1.0)
+    checker.number("gamma", arguments["gamma"], 0.0, 1.0, low_open=True)
+    train_freq = arguments["train_freq"]
+    if isinstance(train_freq, (tuple, list)):
+        valid = (
+            len(train_freq) == 2
+            and isinstance(train_freq[0], numbers.Integral)
+            and not isinstance(train_freq[0], bool)
+            and train_freq[0] >= 1
+            and train_freq[1] in ("step", "episode")
+        )
+        checker.require(
+            valid, f"train_freq must be an integer >= 1 or (integer >= 1, 'step' or 'episode') (got {train_freq!r})"
+        )
+    else:
+        checker.number("train_freq", train_freq, 1, integer=True)
+    checker.number("gradient_steps", arguments["gradient_steps"], -1, integer=True)
+    checker.number("n_steps", arguments["n_steps"], 1, integer=True)
+    checker.number("num_atoms", arguments["num_atoms"], 2, integer=True)
+    v_min, v_max = arguments["v_min"], arguments["v_max"]
     checker.number("v_min", v_min)
     checker.number("v_max", v_max)
     if isinstance(v_min, numbers.Real) and isinstance(v_max, numbers.Real):
+        checker.require(
+            math.isfinite(v_min) and math.isfinite(v_max), f"v_min and v_max must be finite (got {v_min}, {v_max})"
+        )
         checker.require(v_min < v_max, f"v_min must be smaller than v_max (got v_min={v_min}, v_max={v_max})")
-    checker.choice("amp", amp, AMP_CHOICES)
-    checker.choice("compile", compile, (True, False, *COMPILE_MODES))
+    for name in ("use_cdq", "normalize_obs", "normalize_reward", "optimize_memory_usage"):
+        checker.choice(name, arguments[name], (True, False))
+    checker.choice("amp", arguments["amp"], AMP_CHOICES)
+    checker.choice("compile", arguments["compile"], (True, False, *COMPILE_MODES))
+    checker.number("stats_window_size", arguments["stats_window_size"], 1, integer=True)
+    checker.number("verbose", arguments["verbose"], 0, integer=True)
+    if arguments["seed"] is not None:
+        checker.number("seed", arguments["seed"], 0, integer=True)
+    tensorboard_log = arguments["tensorboard_log"]
+    checker.require(
+        tensorboard_log is None or isinstance(tensorboard_log, (str, os.PathLike)),
+        f"tensorboard_log must be a folder path or None (got {tensorboard_log!r})",
+    )
+    action_noise = arguments["action_noise"]
+    checker.require(
+        action_noise is None or isinstance(action_noise, ActionNoise),
+        f"action_noise must be an SB3 ActionNoise or None (got {action_noise!r})",
+    )
+    check_replay_buffer_arguments(checker, arguments["replay_buffer_class"], arguments["replay_buffer_kwargs"])
+    check_policy_kwargs(checker, arguments["policy_kwargs"])
+
+
+def check_policy_kwargs(checker: ArgumentChecker, policy_kwargs: dict[str, Any] | None) -> None:
+    """Record the problems of the values of ``policy_kwargs`` (an unknown key is refused when the policy is chosen)."""
+    if policy_kwargs is None:
+        return
+    if not isinstance(policy_kwargs, dict):
+        checker.problems.append(f"policy_kwargs must be a dict or None (got {policy_kwargs!r})")
+        return
+    kwargs = policy_kwargs
+    if "net_arch" in kwargs and kwargs["net_arch"] is not None:
+        net_arch = kwargs["net_arch"]
+
+        def sizes(value: Any) -> bool:
+            return isinstance(value, (list, tuple)) and all(
+                isinstance(size, numbers.Integral) and not isinstance(size, bool) and size >= 1 for size in value
+            )
+
+        valid = sizes(net_arch) or (
+            isinstance(net_arch, dict) and set(net_arch) == {"pi", "qf"} and all(map(sizes, net_arch.values()))
+        )
+        checker.require(
+            valid,
+            "policy_kwargs['net_arch'] must be a list of layer sizes (integers >= 1) or dict(pi=[...], qf=[...]) "
+            f"(got {net_arch!r})",
+        )
+    for key, base in (
+        ("activation_fn", nn.Module),
+        ("optimizer_class", th.optim.Optimizer),
+        ("features_extractor_class", BaseFeaturesExtractor),
+    ):
+        if key in kwargs:
+            value = kwargs[key]
+            checker.require(
+                isinstance(value, type) and issubclass(value, base),
+                f"policy_kwargs['{key}'] must be a subclass of {base.__module__}.{base.__qualname__} (got {value!r})",
+            )
+    for key in ("optimizer_kwargs", "features_extractor_kwargs"):
+        if key in kwargs and kwargs[key] is not None:
+            checker.require(isinstance(kwargs[key], dict), f"policy_kwargs['{key}'] must be a dict (got {kwargs[key]!r})")
+    if "n_critics" in kwargs:
+        checker.number("policy_kwargs['n_critics']", kwargs["n_critics"], 1, integer=True)
+    if "learning_rate_end" in kwargs:
+        checker.number("policy_kwargs['learning_rate_end']", kwargs["learning_rate_end"], 0.0)
+    if "fuse_linear_relu" in kwargs:
+        checker.choice("policy_kwargs['fuse_linear_relu']", kwargs["fuse_linear_relu"], (True, False, None))
+    for key in ("actor_keys", "critic_only_keys"):
+        value = kwargs.get(key)
+        valid = value is None or (isinstance(value, (list, tuple)) and all(isinstance(item, str) for item in value))
+        checker.require(valid, f"policy_kwargs['{key}'] must be a list of observation keys (got {value!r})")
+    for key in ("share_features_extractor", "normalize_images"):
+        if key in kwargs:
+            checker.choice(f"policy_kwargs['{key}']", kwargs[key], (True, False))
+
+
+def check_policy(checker: ArgumentChecker, algorithm: type, policy: Any, policy_kwargs: dict[str, Any] | None) -> None:
+    """Record a policy that is neither an alias of ``algorithm`` nor a class, and ``policy_kwargs`` it does not take."""
+    aliases = sorted(algorithm.policy_aliases)
+    if isinstance(policy, str):
+        if policy not in algorithm.policy_aliases:
+            checker.problems.append(f"policy must be one of {aliases} or a policy class (got {policy!r})")
+            return
+        policy = algorithm.policy_aliases[policy]
+    if not isinstance(policy, type):
+        checker.problems.append(f"policy must be one of {aliases} or a policy class (got {policy!r})")
+        return
+    if isinstance(policy_kwargs, dict):
+        accepted = {"learning_rate_end"}
+        for cls in policy.__mro__:
+            if "__init__" in vars(cls):
+                accepted |= set(inspect.signature(cls.__init__).parameters)
+        unknown = sorted(set(policy_kwargs) - accepted)
+        checker.require(not unknown, f"policy_kwargs has keys {unknown} that {policy.__name__} does not take")
 
 
 def check_replay_buffer_arguments(

@@ -99,6 +99,32 @@ class TensorVecEnv(VecEnv):
         :return: ``(observations, rewards, terminations, truncations, final_observations)`` as in :class:`TensorStep`
         """
 
+    def _simulator_state(self) -> dict[str, Any]:
+        """:return: The simulator's state as a dict of tensors (for snapshots); not implemented by default."""
+        raise NotImplementedError(f"{type(self).__name__} cannot be snapshotted")
+
+    def _load_simulator_state(self, state: dict[str, Any]) -> None:
+        raise NotImplementedError(f"{type(self).__name__} cannot be snapshotted")
+
+    # ------------------------------------------------------------------ snapshots
+
+    def state_dict(self) -> dict[str, Any]:
+        """
+        :return: The envs' whole state (episode returns and lengths, and the simulator's), CPU tensors,
+            so that a saved model can continue the same episodes (see :mod:`sb3_fasttd3.common.env_state`)
+        :raises NotImplementedError: If the subclass does not implement ``_simulator_state``
+        """
+        state = {"episode_returns": self._episode_returns, "episode_lengths": self._episode_lengths}
+        state.update(self._simulator_state())
+        return {key: value.cpu().clone() if isinstance(value, th.Tensor) else value for key, value in state.items()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Put the envs back into a state of :meth:`state_dict`."""
+        device = self.tensor_device
+        self._episode_returns = state["episode_returns"].to(device)
+        self._episode_lengths = state["episode_lengths"].to(device)
+        self._load_simulator_state({key: value for key, value in state.items() if not key.startswith("episode_")})
+
     # ------------------------------------------------------------------ tensor API
 
     def reset_tensors(self) -> TensorObs:

@@ -59,6 +59,20 @@ class BatchedPendulumEnv(TensorVecEnv):
         self._elapsed.zero_()
         return self._observations()
 
+    def _simulator_state(self) -> dict[str, th.Tensor]:
+        return {
+            "theta": self._theta,
+            "theta_dot": self._theta_dot,
+            "elapsed": self._elapsed,
+            "generator": self._generator.get_state(),
+        }
+
+    def _load_simulator_state(self, state: dict[str, th.Tensor]) -> None:
+        device = self.tensor_device
+        self._theta, self._theta_dot = state["theta"].to(device), state["theta_dot"].to(device)
+        self._elapsed = state["elapsed"].to(device)
+        self._generator.set_state(state["generator"])
+
     def _step_tensors(self, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         torque = actions.reshape(self.num_envs).clamp(-self.max_torque, self.max_torque)
         # The angle normalised to [-pi, pi)

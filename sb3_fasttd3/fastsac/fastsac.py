@@ -12,7 +12,7 @@ from sb3_fasttd3.common.off_policy_algorithm import FastOffPolicyAlgorithm
 from sb3_fasttd3.common.policies import DistributionalCritic
 from sb3_fasttd3.common.type_aliases import TensorObs
 from sb3_fasttd3.common.utils import frozen, weighted_mean
-from sb3_fasttd3.common.validation import ArgumentChecker, check_off_policy_arguments, check_replay_buffer_arguments
+from sb3_fasttd3.common.validation import ArgumentChecker, check_off_policy_arguments
 from sb3_fasttd3.fastsac.policies import FastSACPolicy, GaussianActor, MlpPolicy, MultiInputPolicy
 
 SelfFastSAC = TypeVar("SelfFastSAC", bound="FastSAC")
@@ -116,11 +116,8 @@ class FastSAC(FastOffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ):
         # Arguments are checked before the env is even created
-        checker = ArgumentChecker("FastSAC")
-        check_off_policy_arguments(
-            checker, buffer_size, learning_starts, batch_size, tau, gamma, gradient_steps, n_steps,
-            num_atoms, v_min, v_max, amp, compile,
-        )  # fmt: skip
+        checker = ArgumentChecker(type(self).__name__)
+        check_off_policy_arguments(checker, type(self), locals())
         if isinstance(ent_coef, str):
             try:
                 valid = ent_coef == "auto" or (ent_coef.startswith("auto_") and initial_ent_coef(ent_coef) > 0)  # type: ignore[operator]
@@ -136,7 +133,6 @@ class FastSAC(FastOffPolicyAlgorithm):
         checker.require(
             use_sde is False, "use_sde=True is not supported: FastSAC explores with its policy's Gaussian samples (no gSDE)"
         )
-        check_replay_buffer_arguments(checker, replay_buffer_class, replay_buffer_kwargs)
         checker.raise_problems()
         super().__init__(
             policy,
@@ -220,21 +216,15 @@ class FastSAC(FastOffPolicyAlgorithm):
         if self.ent_coef_optimizer is not None:
             optimizers.append(self.ent_coef_optimizer)
         self._update_learning_rate(optimizers)
-        assert self.replay_buffer is not None
 
-        for _ in range(gradient_steps):
-            self._n_updates += 1
-            data = self.replay_buffer.sample(batch_size)
-            if self._cudagraph_steps:
-                th.compiler.cudagraph_mark_step_begin()
-
+        for data in self._gradient_steps(gradient_steps, batch_size):
             # The target actions are sampled with the actor in evaluation mode (as FastTD3's)
             self.actor.set_training_mode(False)
-            critic_loss, q_mean = self._critic_loss_fn(data)
+            critic_loss, critic_stats = self._critic_loss_fn(data)
             self.critic.optimizer.zero_grad(set_to_none=True)
             critic_loss.backward()
             self.critic.optimizer.step()
-            self._train_stats.add(critic_loss=critic_loss, q_mean=q_mean, ent_coef=self._current_ent_coef().squeeze())
+            self._record_training(critic_loss=critic_loss, **critic_stats, ent_coef=self._current_ent_coef().squeeze())
 
             if self._n_updates % self.policy_delay == 0:
                 self.actor.set_training_mode(True)
@@ -244,13 +234,13 @@ class FastSAC(FastOffPolicyAlgorithm):
                     self.actor.optimizer.zero_grad(set_to_none=True)
                     actor_loss.backward()
                 self.actor.optimizer.step()
-                self._train_stats.add(actor_loss=actor_loss)
+                self._record_training(actor_loss=actor_loss)
                 if self.ent_coef_optimizer is not None:
                     ent_coef_loss = self._ent_coef_loss(log_prob, data.weights)
                     self.ent_coef_optimizer.zero_grad(set_to_none=True)
                     ent_coef_loss.backward()
                     self.ent_coef_optimizer.step()
-                    self._train_stats.add(ent_coef_loss=ent_coef_loss)
+                    self._record_training(ent_coef_loss=ent_coef_loss)
 
             if self._n_updates % self.target_update_interval == 0:
                 self._update_critic_target()

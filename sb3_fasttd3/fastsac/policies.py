@@ -5,8 +5,6 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
@@ -14,7 +12,7 @@ from torch.nn import functional as F
 
 from sb3_fasttd3.common.fused import mlp_forward
 from sb3_fasttd3.common.normalization import ObservationNormalizer
-from sb3_fasttd3.common.policies import FastPolicy
+from sb3_fasttd3.common.policies import FastActor, FastPolicy
 
 #: Bounds of the actor's log standard deviation (the FastSAC authors'; SB3's SAC clamps to [-20, 2])
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -36,12 +34,12 @@ def squashed_gaussian_log_prob(pre_tanh: th.Tensor, noise: th.Tensor, log_std: t
     return (gaussian - jacobian).sum(dim=-1)
 
 
-class GaussianActor(BasePolicy):
+class GaussianActor(FastActor):
     """
     Stochastic policy network: ``features(obs) -> hidden... -> (mean, log_std)``, actions
-    ``tanh(mean + std * N(0, I))`` (deterministic: ``tanh(mean)``), with the policy's observation
-    normaliser: ``actor.predict(obs)`` answers as SB3's SAC actor does. ``forward`` and
-    :meth:`action_log_prob` take observations already preprocessed and normalised.
+    ``tanh(mean + std * N(0, I))`` (deterministic: ``tanh(mean)``); ``actor.predict(obs)`` answers as
+    SB3's SAC actor does. ``forward`` and :meth:`action_log_prob` take observations already
+    preprocessed and normalised (see :class:`~sb3_fasttd3.common.policies.FastActor`).
 
     The log standard deviation is bounded smoothly, ``log_std_min + (log_std_max - log_std_min) *
     (tanh(x) + 1) / 2`` (the FastSAC authors' form; SB3 clamps it), and the distribution is computed
@@ -74,17 +72,12 @@ class GaussianActor(BasePolicy):
         output_init_std: float = 0.01,
         fused: frozenset[th.dtype] = frozenset(),
     ):
-        super().__init__(
-            observation_space, action_space, features_extractor=features_extractor, normalize_images=False, squash_output=True
-        )
-        self.obs_normalizer = obs_normalizer
+        super().__init__(observation_space, action_space, features_extractor, obs_normalizer, fused)
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
-        self.fused = fused
-        action_dim = get_action_dim(action_space)
         self.latent_pi = nn.Sequential(*create_mlp(features_dim, -1, net_arch, activation_fn))
         latent_dim = net_arch[-1] if net_arch else features_dim
-        self.mu = nn.Linear(latent_dim, action_dim)
-        self.log_std = nn.Linear(latent_dim, action_dim)
+        self.mu = nn.Linear(latent_dim, self.action_dim)
+        self.log_std = nn.Linear(latent_dim, self.action_dim)
         nn.init.normal_(self.mu.weight, 0.0, output_init_std)
         nn.init.zeros_(self.mu.bias)
 
@@ -108,10 +101,6 @@ class GaussianActor(BasePolicy):
         if deterministic:
             return mean.tanh()
         return (mean + log_std.exp() * th.randn_like(mean)).tanh()
-
-    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        # Only the actor keys are read: critic-only (privileged) observations never reach the actor
-        return self(self.obs_normalizer(observation), deterministic)
 
 
 class FastSACPolicy(FastPolicy):
@@ -161,9 +150,6 @@ class FastSACPolicy(FastPolicy):
             "log_std_max": self.log_std_max,
             "actor_output_init_std": self.actor_output_init_std,
         }
-
-    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        return self.actor._predict(observation, deterministic)
 
     def exploration_action(self, observation: PyTorchObs) -> th.Tensor:
         """:return: Actions sampled from the policy for raw observations, scaled to [-1, 1]."""

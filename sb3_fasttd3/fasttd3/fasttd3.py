@@ -11,7 +11,7 @@ from sb3_fasttd3.common.off_policy_algorithm import FastOffPolicyAlgorithm
 from sb3_fasttd3.common.policies import DistributionalCritic
 from sb3_fasttd3.common.type_aliases import TensorObs
 from sb3_fasttd3.common.utils import frozen, weighted_mean
-from sb3_fasttd3.common.validation import ArgumentChecker, check_off_policy_arguments, check_replay_buffer_arguments
+from sb3_fasttd3.common.validation import ArgumentChecker, check_off_policy_arguments
 from sb3_fasttd3.fasttd3.policies import Actor, FastTD3Policy, MlpPolicy, MultiInputPolicy
 
 SelfFastTD3 = TypeVar("SelfFastTD3", bound="FastTD3")
@@ -129,18 +129,14 @@ class FastTD3(FastOffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ):
         # Arguments are checked before the env is even created
-        checker = ArgumentChecker("FastTD3")
-        check_off_policy_arguments(
-            checker, buffer_size, learning_starts, batch_size, tau, gamma, gradient_steps, n_steps,
-            num_atoms, v_min, v_max, amp, compile,
-        )  # fmt: skip
+        checker = ArgumentChecker(type(self).__name__)
+        check_off_policy_arguments(checker, type(self), locals())
         checker.number("policy_delay", policy_delay, 1, integer=True)
         checker.number("target_policy_noise", target_policy_noise, 0.0)
         checker.number("target_noise_clip", target_noise_clip, 0.0)
         checker.number("std_min", std_min, 0.0)
         checker.number("std_max", std_max, 0.0)
         checker.require(not std_min > std_max, f"std_min must not exceed std_max (got std_min={std_min}, std_max={std_max})")
-        check_replay_buffer_arguments(checker, replay_buffer_class, replay_buffer_kwargs)
         checker.raise_problems()
         super().__init__(
             policy,
@@ -216,21 +212,15 @@ class FastTD3(FastOffPolicyAlgorithm):
     def train(self, gradient_steps: int, batch_size: int = 32768) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
-        assert self.replay_buffer is not None
 
-        for _ in range(gradient_steps):
-            self._n_updates += 1
-            data = self.replay_buffer.sample(batch_size)
-            if self._cudagraph_steps:
-                th.compiler.cudagraph_mark_step_begin()
-
+        for data in self._gradient_steps(gradient_steps, batch_size):
             # Target actions come from the online actor in evaluation mode (SB3's TD3 uses its target actor)
             self.actor.set_training_mode(False)
-            critic_loss, q_mean = self._critic_loss_fn(data)
+            critic_loss, critic_stats = self._critic_loss_fn(data)
             self.critic.optimizer.zero_grad(set_to_none=True)
             critic_loss.backward()
             self.critic.optimizer.step()
-            self._train_stats.add(critic_loss=critic_loss, q_mean=q_mean)
+            self._record_training(critic_loss=critic_loss, **critic_stats)
 
             if self._n_updates % self.policy_delay == 0:
                 self.actor.set_training_mode(True)
@@ -240,7 +230,7 @@ class FastTD3(FastOffPolicyAlgorithm):
                     self.actor.optimizer.zero_grad(set_to_none=True)
                     actor_loss.backward()
                 self.actor.optimizer.step()
-                self._train_stats.add(actor_loss=actor_loss)
+                self._record_training(actor_loss=actor_loss)
 
             # After every critic step (the actor step reads the critics only, not their targets)
             self._update_critic_target()

@@ -4,23 +4,19 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
 from sb3_fasttd3.common.fused import mlp_forward
 from sb3_fasttd3.common.normalization import ObservationNormalizer
-from sb3_fasttd3.common.policies import FastPolicy
+from sb3_fasttd3.common.policies import FastActor, FastPolicy
 
 
-class Actor(BasePolicy):
+class Actor(FastActor):
     """
-    Deterministic policy network ``features(obs) -> hidden... -> tanh(action)``, with the policy's
-    observation normaliser: ``actor.predict(obs)`` answers as SB3's TD3 actor does. ``forward``
-    takes observations already preprocessed and normalised (``obs_normalizer(obs)``), which the
-    algorithm computes once per batch for all networks.
+    Deterministic policy network ``features(obs) -> hidden... -> tanh(action)``; ``actor.predict(obs)``
+    answers as SB3's TD3 actor does (see :class:`~sb3_fasttd3.common.policies.FastActor`).
 
     :param observation_space: The observation space (its actor keys are read)
     :param action_space: The action space
@@ -46,26 +42,16 @@ class Actor(BasePolicy):
         output_init_std: float = 0.01,
         fused: frozenset[th.dtype] = frozenset(),
     ):
-        super().__init__(
-            observation_space, action_space, features_extractor=features_extractor, normalize_images=False, squash_output=True
-        )
-        self.obs_normalizer = obs_normalizer
-        self.fused = fused
-        action_dim = get_action_dim(action_space)
-        self.mu = nn.Sequential(*create_mlp(features_dim, action_dim, net_arch, activation_fn, squash_output=True))
+        super().__init__(observation_space, action_space, features_extractor, obs_normalizer, fused)
+        self.mu = nn.Sequential(*create_mlp(features_dim, self.action_dim, net_arch, activation_fn, squash_output=True))
         output_layer = self.mu[-2]
         assert isinstance(output_layer, nn.Linear)
         nn.init.normal_(output_layer.weight, 0.0, output_init_std)
         nn.init.zeros_(output_layer.bias)
 
-    def forward(self, obs: PyTorchObs) -> th.Tensor:
-        """:return: Actions scaled to [-1, 1], ``[batch, action_dim]``, of preprocessed, normalised observations."""
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        # (TD3's actor is deterministic: exploration noise is added by the algorithm)
         return mlp_forward(self.mu, self.features_extractor(obs), fused=self.fused)
-
-    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        # TD3's policy is deterministic: exploration noise is added by the algorithm.
-        # Only the actor keys are read: critic-only (privileged) observations never reach the actor
-        return self(self.obs_normalizer(observation))
 
 
 class FastTD3Policy(FastPolicy):
@@ -98,9 +84,6 @@ class FastTD3Policy(FastPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "actor_output_init_std": self.actor_output_init_std}
-
-    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        return self.actor._predict(observation)
 
     def exploration_action(self, observation: PyTorchObs, noise_std: th.Tensor) -> th.Tensor:
         """
