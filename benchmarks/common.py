@@ -35,9 +35,9 @@ def machine_info() -> dict[str, Any]:
 
 
 def hyperparams_file(algo: str, variant: str = "cpu") -> Path:
-    """The package's file for its algorithms (``cpu``, or the paper-scale ``gpu``), or the installed rl_zoo3's for SB3's."""
+    """The package's file of ``variant`` (``sb3_fasttd3.zoo.VARIANTS``) for its algorithms, or rl_zoo3's for SB3's."""
     if algo in ALGORITHMS:
-        return shipped_hyperparams_file(algo, gpu=variant == "gpu")
+        return shipped_hyperparams_file(algo, variant)
     import rl_zoo3
 
     return Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"

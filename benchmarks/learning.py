@@ -104,7 +104,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
     parser.add_argument(
-        "--hyperparams-file", choices=["cpu", "gpu"], default="cpu", help="the package's file (FastTD3, FastSAC)"
+        "--hyperparams-file",
+        choices=["cpu", "gpu", "simbav2", "simbav2_gpu"],
+        default="cpu",
+        help="the package's file (FastTD3, FastSAC; see sb3_fasttd3.zoo.VARIANTS)",
     )
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override hyperparameters")
     parser.add_argument(

@@ -3,7 +3,8 @@
 # (a 2-core machine: one core per run), results in benchmarks/results/<task>/.
 #   bash benchmarks/run_learning.sh            # everything (about 6 hours on 2 cores)
 #   bash benchmarks/run_learning.sh lane1      # one lane
-#   bash benchmarks/run_learning.sh fastsac    # FastSAC against FastTD3 (about 1.5 hours)
+#   bash benchmarks/run_learning.sh fastsac    # FastSAC against FastTD3 (about 50 minutes)
+#   bash benchmarks/run_learning.sh simbav2    # SimbaV2 against the MLP, with the soak run (about 40 minutes)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -65,22 +66,41 @@ lane2() {
     variant eager HalfCheetah-v5 2 540 60 compile=False
 }
 
-# FastSAC against FastTD3: each pair side by side (one core each, the same load), FastTD3 as fasttd3-paired
+# FastSAC against FastTD3: each pair side by side (one core each, the same load), FastTD3 as fasttd3-paired.
+# Run on a CPU without bf16 matrix units (fp32, about half the AMX machine's transitions per second).
+# Nothing in a run depends on its budget (constant learning rate, evaluations every 120 s), so a longer
+# run read at 600 s is the 600 s run.
 fastsac_against_fasttd3() {
     for seed in 0 1 2; do
-        run fastsac HalfCheetah-v5 $seed 540 60 &
-        variant paired HalfCheetah-v5 $seed 540 60 &
+        run fastsac HalfCheetah-v5 $seed 600 120 &
+        variant paired HalfCheetah-v5 $seed 600 120 &
         wait
     done
-    run fastsac Humanoid-v5 0 3600 &
-    variant paired Humanoid-v5 0 3600 120 &
+    run fastsac Humanoid-v5 0 1200 &
+    variant paired Humanoid-v5 0 1200 120 &
     wait
 }
-
+# SimbaV2 (hyperparams/fasttd3_simbav2.yml) against the MLP: the MLP runs are fastsac_against_fasttd3's
+# fasttd3-paired ones (two 1-thread runs side by side); SimbaV2 runs side by side in the same way, its
+# Humanoid run and HalfCheetah seed 2 beside the soak run (benchmarks/soak.py) to keep the load.
+simbav2_against_mlp() {
+    simba() { python benchmarks/learning.py --algo fasttd3 --env "$1" --seed "$2" --budget-seconds "$3" --eval-every 120 \
+        --threads 1 --hyperparams-file simbav2 --out "benchmarks/results/$1/fasttd3-simbav2_seed$2.csv"; }
+    simba HalfCheetah-v5 0 600 &
+    simba HalfCheetah-v5 1 600 &
+    wait
+    { simba Humanoid-v5 0 1200; simba HalfCheetah-v5 2 600; } &
+    python benchmarks/soak.py --algo fasttd3 --env HalfCheetah-v5 --minutes 30 --threads 1 &
+    wait
+}
 case "${1:-all}" in
     lane1) lane1 ;;
     lane2) lane2 ;;
     fastsac) fastsac_against_fasttd3 ;;
-    all) lane1 & lane2 & wait; fastsac_against_fasttd3 ;;
+    simbav2) simbav2_against_mlp ;;
+    all) lane1 & lane2 & wait; fastsac_against_fasttd3; simbav2_against_mlp ;;
 esac
-python benchmarks/plot.py
+# The tables and plots of benchmarks/README.md: the Learning section's, then each comparison's own
+python benchmarks/plot.py --lanes fasttd3 fasttd3-2x2048 fasttd3-8envs-2x512 fasttd3-compile fasttd3-eager td3 sac
+python benchmarks/plot.py --tasks HalfCheetah-v5 Humanoid-v5 --lanes fastsac fasttd3-paired --name fastsac --at 600 1200
+python benchmarks/plot.py --tasks HalfCheetah-v5 Humanoid-v5 --lanes fasttd3-simbav2 fasttd3-paired --name simbav2 --at 600 1200

@@ -8,9 +8,11 @@ the achieved matmul FLOP/s as a share of this machine's measured fp32 or bf16 ma
 (the roofline), the ratio to fp32 eager, and the first-call (compilation) time. The modes of a
 configuration and the roofline are measured in interleaved rounds (best window each), so the
 ratios between them hold on a shared machine whose speed drifts. SB3's ``TD3.train`` at its
-defaults is measured in the same run.
+defaults is measured in the same run. The ``simbav2-*`` configurations use SimbaV2 networks (their
+weight projection onto the sphere included in the step; the fused kernels do not apply to them).
 
     python benchmarks/update_throughput.py --threads 1
+    python benchmarks/update_throughput.py --configs cpu-halfcheetah simbav2-cpu-halfcheetah --modes "fp32 eager" "bf16 eager"
     python benchmarks/update_throughput.py --device cuda --configs paper-4096 paper-32768
 """
 
@@ -33,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import machine_info
 
 from sb3_fasttd3 import FastTD3
+from sb3_fasttd3.common import simba
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer
 
 
@@ -45,8 +48,12 @@ class Config:
     critic: list[int]
     batch_size: int
     num_atoms: int = 101
+    #: "mlp", or "simbav2" (``actor`` / ``critic`` then give one width per block)
+    network: str = "mlp"
 
 
+#: The SimbaV2 sizes of hyperparams/fasttd3_simbav2.yml (one width per block)
+SIMBA_CPU = dict(actor=[128], critic=[128, 128], network="simbav2")
 CONFIGS = {
     # The paper's architecture with Humanoid-v5 sizes
     "paper-4096": Config("paper-4096", 348, 17, [512, 256, 128], [1024, 512, 256], 4096),
@@ -54,6 +61,10 @@ CONFIGS = {
     # The CPU configurations of hyperparams/fasttd3.yml for HalfCheetah-v5 and Humanoid-v5
     "cpu-halfcheetah": Config("cpu-halfcheetah", 17, 6, [256, 256], [256, 256], 1024),
     "cpu-humanoid": Config("cpu-humanoid", 348, 17, [256, 256], [512, 512, 256], 2048),
+    # SimbaV2: the FastTD3 reference's recipe (Humanoid-v5 sizes), and hyperparams/fasttd3_simbav2.yml's CPU sizes
+    "simbav2-recipe": Config("simbav2-recipe", 348, 17, [256], [512, 512], 8192, network="simbav2"),
+    "simbav2-cpu-halfcheetah": Config("simbav2-cpu-halfcheetah", 17, 6, batch_size=1024, **SIMBA_CPU),
+    "simbav2-cpu-humanoid": Config("simbav2-cpu-humanoid", 348, 17, batch_size=2048, **SIMBA_CPU),
 }
 # mode: (amp, compile, fuse_linear_relu): the policy's switch of the fused Linear+ReLU CPU kernels
 # (None, the default: fused under bf16 autocast only; the other two are the ablations of that choice)
@@ -81,9 +92,21 @@ class ShapeEnv(gym.Env):
         return self.observation_space.sample(), 0.0, False, False, {}
 
 
-def mlp_flops(sizes: list[int]) -> int:
-    """Multiply-add FLOPs (2 per MAC) of one forward pass through linear layers of these sizes."""
-    return sum(2 * a * b for a, b in pairwise(sizes))
+def layer_shapes(network: str, in_dim: int, hidden: list[int], out_dim: int) -> list[tuple[int, int]]:
+    """
+    The ``(in, out)`` sizes of a network's linear layers, input layer first: an MLP's, or a SimbaV2
+    network's (an embedding of the input and its shift feature, an expand and a contract layer per block,
+    the head's two layers).
+    """
+    if network == "mlp":
+        return list(pairwise([in_dim, *hidden, out_dim]))
+    width, expanded = hidden[0], hidden[0] * simba.EXPANSION
+    return [(in_dim + 1, width), *[(width, expanded), (expanded, width)] * len(hidden), (width, width), (width, out_dim)]
+
+
+def matmul_flops(shapes: list[tuple[int, int]]) -> int:
+    """Multiply-add FLOPs (2 per MAC) of one forward pass through linear layers of these shapes."""
+    return sum(2 * a * b for a, b in shapes)
 
 
 def gradient_step_flops(config: Config, policy_delay: int = 2, n_critics: int = 2, td3: bool = False) -> float:
@@ -100,11 +123,11 @@ def gradient_step_flops(config: Config, policy_delay: int = 2, n_critics: int = 
     actor loss uses the first critic only, computes its weight gradients too, and its first
     layer's input gradient for every column.
     """
-    actor = [config.obs_dim, *config.actor, config.action_dim]
-    critic = [config.obs_dim + config.action_dim, *config.critic, config.num_atoms]
-    a, c = mlp_flops(actor), n_critics * mlp_flops(critic)
-    a1, c1 = 2 * actor[0] * actor[1], n_critics * 2 * critic[0] * critic[1]
-    c1_actions = n_critics * 2 * config.action_dim * critic[1]
+    actor = layer_shapes(config.network, config.obs_dim, config.actor, config.action_dim)
+    critic = layer_shapes(config.network, config.obs_dim + config.action_dim, config.critic, config.num_atoms)
+    a, c = matmul_flops(actor), n_critics * matmul_flops(critic)
+    a1, c1 = matmul_flops(actor[:1]), n_critics * matmul_flops(critic[:1])
+    c1_actions = n_critics * 2 * config.action_dim * critic[0][1]
     critic_step = a + c + 3 * c - c1
     actor_step = 3 * a - a1 + (1.5 * c if td3 else 2 * c - c1 + c1_actions)
     return critic_step + actor_step / policy_delay
@@ -134,7 +157,7 @@ def synchronize(device: th.device) -> None:
 
 def filled_model(config: Config, device: th.device, amp: bool, compile: bool, fuse_linear_relu: bool | None = None) -> FastTD3:
     model = FastTD3(
-        "MlpPolicy",
+        "SimbaV2Policy" if config.network == "simbav2" else "MlpPolicy",
         ShapeEnv(config.obs_dim, config.action_dim),
         batch_size=config.batch_size,
         buffer_size=20_000,

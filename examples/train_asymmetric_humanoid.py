@@ -31,7 +31,7 @@ def main() -> None:
     args = parser.parse_args()
 
     env_id = TASKS[args.backend]
-    entry = tuned_hyperparameters(env_id, gpu=args.backend == "playground")
+    entry = tuned_hyperparameters(env_id, "gpu" if args.backend == "playground" else "cpu")
     timesteps = args.timesteps or entry.n_timesteps
     env = make_backend_env(env_id, entry.n_envs, seed=args.seed)
     model = FastTD3(entry.policy, env, seed=args.seed, device=args.device, **entry.kwargs)

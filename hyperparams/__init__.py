@@ -2,7 +2,9 @@
 
 ``fasttd3.yml`` / ``fastsac.yml``: CPU-tuned entries, the defaults of ``--algo fasttd3`` / ``--algo fastsac``;
 ``fasttd3_gpu.yml`` / ``fastsac_gpu.yml``: the paper-scale entries, also ``-conf sb3_fasttd3.hyperparams.fasttd3_gpu``
-(or its short form ``sb3_fasttd3.hyperparams.gpu``) and ``-conf sb3_fasttd3.hyperparams.fastsac_gpu``.
+(or its short form ``sb3_fasttd3.hyperparams.gpu``) and ``-conf sb3_fasttd3.hyperparams.fastsac_gpu``;
+``fasttd3_simbav2.yml`` / ``fasttd3_simbav2_gpu.yml``: FastTD3 with SimbaV2 networks, CPU-sized and the reference's
+recipe, ``-conf sb3_fasttd3.hyperparams.fasttd3_simbav2`` / ``-conf sb3_fasttd3.hyperparams.fasttd3_simbav2_gpu``.
 """
 
 from importlib.resources import files

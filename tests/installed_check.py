@@ -1,10 +1,9 @@
-"""Run inside a fresh venv with only ``pip install .`` (and the extras named on the command line): every public
-module imports and the helpers the examples use work. Run by tests/test_install.py; stdlib and the package only.
+"""Run inside a fresh venv with only ``pip install .``: every public module imports (but those that need an
+extra) and the helpers the examples use work. Run by tests/test_install.py; stdlib and the package only.
 
-    python tests/installed_check.py [--extras zoo]
+    python tests/installed_check.py
 """
 
-import argparse
 import importlib
 import pkgutil
 import tempfile
@@ -15,10 +14,6 @@ NEEDS_EXTRA = {"sb3_fasttd3.zoo.hyperparams_opt": "zoo"}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--extras", nargs="*", default=[])
-    args = parser.parse_args()
-
     import sb3_fasttd3
 
     modules = ["sb3_fasttd3_zoo_hook"] + [
@@ -26,8 +21,7 @@ def main() -> None:
     ]
     imported = []
     for name in modules:
-        extra = NEEDS_EXTRA.get(name)
-        if extra is not None and extra not in args.extras:
+        if name in NEEDS_EXTRA:
             continue
         importlib.import_module(name)
         imported.append(name)
@@ -41,11 +35,12 @@ def main() -> None:
     from sb3_fasttd3.common.evaluation import evaluate_batched
     from sb3_fasttd3.envs import BatchedPendulumEnv
     from sb3_fasttd3.hyperparams import load
-    from sb3_fasttd3.zoo import tuned_hyperparameters
+    from sb3_fasttd3.zoo import VARIANTS, hyperparams_file, tuned_hyperparameters
 
-    for file_name, gpu in (("fasttd3.yml", False), ("fasttd3_gpu.yml", True)):
-        for env_id in load(file_name):
-            tuned_hyperparameters(env_id, gpu=gpu)
+    for algo, variants in VARIANTS.items():
+        for variant in variants:
+            for env_id in load(hyperparams_file(algo, variant).name):
+                tuned_hyperparameters(env_id, variant, algo=algo)
     entry = tuned_hyperparameters("Pendulum-v1")
     model = FastTD3(entry.policy, make_vec_env("Pendulum-v1", n_envs=2), **{**entry.kwargs, "batch_size": 64})
     model.learn(200, callback=ProgressLogCallback(interval_seconds=0.0))
@@ -53,7 +48,7 @@ def main() -> None:
         model.save(Path(folder) / "model.zip")
         FastTD3.load(Path(folder) / "model.zip").predict(make_vec_env("Pendulum-v1").reset())
     evaluate_batched(model, BatchedPendulumEnv(4, max_episode_steps=20))
-    print(f"imported {len(imported)} modules; helpers work (extras: {args.extras or 'none'})")
+    print(f"imported {len(imported)} modules; helpers work (extras: none)")
 
 
 if __name__ == "__main__":

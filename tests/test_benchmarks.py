@@ -73,6 +73,34 @@ def test_threshold_table_median_counts_misses_as_slowest():
     assert table_row(seeds[1:])[2] == "2/4 reached, median not reached (not reached; 180; 120; not reached)"
 
 
+@pytest.mark.parametrize("count", [1, 3, 4, 5, 8, 10])
+def test_interquartile_mean_is_scipys_trimmed_mean(count):
+    stats = pytest.importorskip("scipy.stats")
+    values = np.random.default_rng(count).normal(size=count) * 1000
+    assert plot.interquartile_mean(values) == pytest.approx(stats.trim_mean(values, 0.25))
+    # By hand: 8 values cut 2 at each end
+    assert plot.interquartile_mean([100, 1, 2, 3, 4, 5, 6, -100]) == 3.5
+
+
+def test_bootstrap_interval_brackets_the_statistic_and_collapses_for_equal_seeds():
+    values = np.array([-94.0, 2595.0, 2050.0, 3000.0, 1200.0])
+    low, high = plot.bootstrap_interval(values)
+    assert values.min() <= low <= plot.interquartile_mean(values) <= high <= values.max()
+    assert plot.bootstrap_interval(np.full(4, 7.0)) == (7.0, 7.0)
+
+
+def test_budget_table_reads_each_seed_at_the_budget():
+    # Returns at 120 s: 2500, 100, 1800 (the third seed evaluated at 0, 60, 120, 180); a run that ended at 60 s is left out
+    seeds = [run([0, 1000, 2500, 4000]), run([0, 50, 100]), run([0, 900, 1800, 2700]), run([0, 5000])]
+    table = plot.budget_table("Hopper-v5", {"fasttd3": seeds}, 120.0)
+    row = [cell.strip() for cell in table.splitlines()[2].strip("|").split("|")]
+    assert row[0] == "FastTD3" and row[1] == "3"
+    assert row[2].startswith("1467 [")  # 3 seeds: the IQM is their mean
+    assert row[3:] == ["1800", "100", "2500; 100; 1800"]
+    with pytest.raises(ValueError, match="no evaluation"):
+        plot.return_at(run([0, 1]), -30.0)
+
+
 def test_update_throughput_times_every_mode_interleaved():
     update_throughput = load_benchmark("update_throughput")
     config = update_throughput.Config("tiny", 3, 1, [8], [8], batch_size=16, num_atoms=11)
@@ -101,3 +129,19 @@ def test_gradient_step_flops_count_the_matmuls_of_a_train_step():
     assert model.actor.optimizer.state  # the actor step ran
     assert th.ops.mkldnn._linear_pointwise in counter.get_flop_counts()["Global"]
     assert counter.get_total_flops() == 2 * config.batch_size * update_throughput.gradient_step_flops(config)
+
+
+def test_soak_summary_against_hand_worked_figures():
+    soak = load_benchmark("soak")
+    # 10 records: RSS 100 MB during the warm-up (first 20%), then 100 + 10 MB per record; speed 200/s, then 180/s
+    rows = [
+        {"seconds": 60.0 * (i + 1), "rss_mb": 100.0 + 10 * max(i - 1, 0), "cuda_reserved_mb": 0.0,
+         "transitions_per_s": 200.0 if i < 6 else 180.0}
+        for i in range(10)
+    ]  # fmt: skip
+    summary = soak.summarize(rows, warmup=0.2)
+    # After the warm-up (seconds >= 120): records 1-9; fifths of 9 records: one record each, 1 and 9
+    assert summary["rss_mb_after_warmup"] == 100.0 and summary["rss_mb_at_end"] == 180.0
+    assert summary["rss_growth_mb"] == 80.0
+    assert summary["rss_growth_mb_per_hour"] == pytest.approx(80.0 / (480 / 3600))
+    assert summary["speed_at_end_vs_after_warmup"] == pytest.approx(180.0 / 200.0)

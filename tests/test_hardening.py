@@ -326,7 +326,10 @@ class NoFeatures(nn.Module):
         (dict(seed=-3), r"seed must be an integer >= 0"),
         (dict(tensorboard_log=3), r"tensorboard_log must be a folder path or None"),
         (dict(action_noise=0.1), r"action_noise must be an SB3 ActionNoise or None"),
-        (dict(policy="CnnPolicy"), r"policy must be one of \['MlpPolicy', 'MultiInputPolicy'\]"),
+        (
+            dict(policy="CnnPolicy"),
+            r"policy must be one of \['MlpPolicy', 'MultiInputPolicy', 'SimbaV2MultiInputPolicy', 'SimbaV2Policy'\]",
+        ),
         (dict(policy_kwargs=[32]), r"policy_kwargs must be a dict or None"),
         (dict(policy_kwargs=dict(net_arch=[64, 0])), r"policy_kwargs\['net_arch'\] must be a list of layer sizes"),
         (dict(policy_kwargs=dict(net_arch=dict(pi=[64], vf=[64]))), r"net_arch'\] must be a list of layer sizes"),

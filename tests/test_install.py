@@ -23,10 +23,8 @@ def test_a_bare_install_imports_every_module_and_runs_the_helpers(tmp_path):
     run("-m", "pip", "install", "--quiet", "torch==2.13.0")
     run("-m", "pip", "install", "--quiet", str(REPOSITORY))
     assert "extras: none" in run(str(REPOSITORY / "tests" / "installed_check.py"))
-    # A module that needs an extra fails without it, naming the missing package
-    result = subprocess.run(
-        [python, "-c", "import sb3_fasttd3.zoo.hyperparams_opt"], cwd=tmp_path, capture_output=True, text=True
-    )
+    # A module that needs an extra fails without it, naming the missing package (the tests' venv, which has
+    # every extra, imports it: tests/test_zoo.py)
+    zoo_module = [python, "-c", "import sb3_fasttd3.zoo.hyperparams_opt"]
+    result = subprocess.run(zoo_module, cwd=tmp_path, capture_output=True, text=True)
     assert result.returncode != 0 and "No module named 'optuna'" in result.stderr
-    run("-m", "pip", "install", "--quiet", f"{REPOSITORY}[zoo]")
-    assert "extras: ['zoo']" in run(str(REPOSITORY / "tests" / "installed_check.py"), "--extras", "zoo")

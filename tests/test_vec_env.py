@@ -1,5 +1,8 @@
 """The tensor-step protocol and its reference env, BatchedPendulumEnv."""
 
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -106,3 +109,13 @@ def test_tensor_path_refuses_non_finite_outputs():
     with pytest.raises(ValueError, match="non-finite observation or reward from step_tensors\\(\\) for env index 2"):
         model.learn(300)
     assert th.isfinite(model.replay_buffer.rewards).all()
+
+
+def test_importing_the_envs_imports_neither_envpool_nor_jax():
+    # The backends import their packages when an env is made (sb3_fasttd3.envs.make_envpool_env / make_playground_env)
+    code = (
+        "import sys, sb3_fasttd3.envs as e; "
+        "print(callable(e.make_envpool_env), 'envpool' in sys.modules, 'jax' in sys.modules)"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.stdout.split() == ["True", "False", "False"], result.stderr[-2000:]

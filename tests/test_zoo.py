@@ -154,13 +154,13 @@ def test_sampled_hyperparameters_build_a_model(seed, algo):
     assert model.batch_size >= 4
 
 
-@pytest.mark.parametrize("algo", ["fasttd3", "fastsac"])
-def test_every_cpu_entry_builds_a_model(algo):
-    with open(hyperparams_file(algo)) as file:
+@pytest.mark.parametrize("algo, variant", [("fasttd3", "cpu"), ("fastsac", "cpu"), ("fasttd3", "simbav2")])
+def test_every_cpu_entry_builds_a_model(algo, variant):
+    with open(hyperparams_file(algo, variant)) as file:
         env_ids = list(yaml.safe_load(file))
     algorithm = algorithm_classes()[algo]
     for env_id in env_ids:
-        entry = tuned_hyperparameters(env_id, algo=algo)
+        entry = tuned_hyperparameters(env_id, variant, algo=algo)
         if env_id.startswith("playground/"):
             # (JAX compilation takes minutes: checked in test_playground.py) the arguments alone
             algorithm(entry.policy, None, **entry.kwargs, _init_setup_model=False)
@@ -172,8 +172,16 @@ def test_every_cpu_entry_builds_a_model(algo):
         env.close()
 
 
-@pytest.mark.parametrize("algo, module", [("fasttd3", "gpu"), ("fasttd3", "fasttd3_gpu"), ("fastsac", "fastsac_gpu")])
-def test_gpu_entries_are_valid(algo, module):
+@pytest.mark.parametrize(
+    "algo, variant, module",
+    [
+        ("fasttd3", "gpu", "gpu"),
+        ("fasttd3", "gpu", "fasttd3_gpu"),
+        ("fastsac", "gpu", "fastsac_gpu"),
+        ("fasttd3", "simbav2_gpu", "fasttd3_simbav2_gpu"),
+    ],
+)
+def test_gpu_entries_are_valid(algo, variant, module):
     hyperparams = importlib.import_module(f"sb3_fasttd3.hyperparams.{module}").hyperparams
     assert {
         "playground/T1JoystickFlatTerrain",
@@ -181,11 +189,23 @@ def test_gpu_entries_are_valid(algo, module):
         "envpool/Humanoid-v5",
     } <= hyperparams.keys()
     for env_id in hyperparams:
-        entry = tuned_hyperparameters(env_id, gpu=True, algo=algo)
-        assert entry.kwargs["batch_size"] == 32768 and entry.n_envs >= 128, env_id
-        algorithm_classes()[algo](entry.policy, None, **entry.kwargs, _init_setup_model=False)
+        entry = tuned_hyperparameters(env_id, variant, algo=algo)
+        # The paper's batch; the reference's SimbaV2 recipe: batch 8192, critic 512 x 2 blocks, actor 256 x 1
+        simbav2 = variant == "simbav2_gpu"
+        assert entry.kwargs["batch_size"] == (8192 if simbav2 else 32768) and entry.n_envs >= 128, env_id
+        if simbav2:
+            assert entry.policy.startswith("SimbaV2") and entry.kwargs["policy_kwargs"] == dict(
+                net_arch=dict(pi=[256], qf=[512, 512]), learning_rate_end=3e-5, optimizer_kwargs=dict(weight_decay=0.0)
+            )
+        model = algorithm_classes()[algo](entry.policy, None, **entry.kwargs, _init_setup_model=False)
+        assert model.learning_rate == 3e-4 or not simbav2
     with pytest.raises(KeyError, match=f"No {algo} hyperparameters for 'CartPole-v1'"):
         tuned_hyperparameters("CartPole-v1", algo=algo)
+
+
+def test_unknown_hyperparameter_variant_names_the_shipped_files():
+    with pytest.raises(ValueError, match=r"No 'simbav2' hyperparameters for 'fastsac'.*'simbav2_gpu'"):
+        tuned_hyperparameters("Pendulum-v1", "simbav2", algo="fastsac")
 
 
 def test_prefixed_env_ids_make_batched_envs():

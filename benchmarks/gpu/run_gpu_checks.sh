@@ -15,7 +15,7 @@ seconds="${1:-240}"
 nvidia-smi > "$out/nvidia-smi.txt" 2>&1
 
 # The "fused"/"unfused" modes are CPU ablations (the fused kernels are CPU-only): left out
-timeout 300 python benchmarks/update_throughput.py --device cuda --threads 4 --configs paper-4096 paper-32768 \
+timeout 300 python benchmarks/update_throughput.py --device cuda --threads 4 --configs paper-4096 paper-32768 simbav2-recipe \
     --modes "fp32 eager" "bf16 eager" "fp32 compile" "bf16 compile" --min-seconds 3 > "$out/update_throughput_cuda.md" 2> "$out/update_throughput_cuda.err"
 timeout 120 python - > "$out/update_throughput_cuda_cudagraphs.md" 2>&1 <<'PY'
 import sys, time, torch as th

@@ -1,5 +1,6 @@
 """The machinery FastTD3 and FastSAC share: device buffer, rollouts, normalisers, logging and checkpoints."""
 
+import inspect
 import io
 import pathlib
 import pickle
@@ -55,6 +56,7 @@ from sb3_fasttd3.common.rollout import (
     check_finite,
     check_observation_shapes,
 )
+from sb3_fasttd3.common.simba import hyper_weights, project_to_sphere
 from sb3_fasttd3.common.type_aliases import TensorObs
 from sb3_fasttd3.common.utils import CosineSchedule, DeviceMeans, interrupts_deferred, to_device, weighted_mean
 from sb3_fasttd3.common.validation import check_spaces
@@ -173,6 +175,12 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             check_spaces(type(self).__name__, self.observation_space, self.action_space)
             self._resolve_per_env_defaults()
 
+    @classmethod
+    def _shared_arguments(cls, arguments: dict[str, Any]) -> dict[str, Any]:
+        """:return: The arguments of this base class's constructor, taken from a subclass constructor's ``locals()``."""
+        names = list(inspect.signature(FastOffPolicyAlgorithm.__init__).parameters)[1:]
+        return {name: arguments[name] for name in names}
+
     # ------------------------------------------------------------------ setup
 
     def _check_sizes(self) -> None:
@@ -245,6 +253,11 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._critic_target_params = list(self.critic_target.parameters())
         # What the critic loss trains (not a features extractor shared with the actor)
         self._critic_trained_params = [p for group in self.critic.optimizer.param_groups for p in group["params"]]
+        # SimbaV2 weight matrices, kept on the unit sphere after each step of their optimiser
+        self._sphere_weights = {
+            self.actor.optimizer: hyper_weights(self.actor),
+            self.critic.optimizer: [w for w in hyper_weights(self.critic) if any(w is p for p in self._critic_trained_params)],
+        }
         # Running statistics of normalisation layers in custom features extractors: copied, as SB3's TD3 does
         self._critic_batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self._critic_target_batch_norm_stats = get_parameters_by_name(self.critic_target, ["running_"])
@@ -432,6 +445,18 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
                     th.compiler.cudagraph_mark_step_begin()
                 yield data
 
+    def _optimizer_step(self, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+        """
+        One step of ``optimizer`` on ``loss``: zero_grad, backward, step; then the projection of the
+        network's SimbaV2 weight matrices back onto the unit sphere, as the SimbaV2 paper prescribes.
+        """
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        sphere_weights = self._sphere_weights.get(optimizer)
+        if sphere_weights:
+            project_to_sphere(sphere_weights)
+
     def _update_critic_target(self) -> None:
         """
         Move the critic targets toward the critics by ``tau`` (one fused kernel for all parameters),
@@ -569,6 +594,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             "_critic_params",
             "_critic_target_params",
             "_critic_trained_params",
+            "_sphere_weights",
             "_critic_batch_norm_stats",
             "_critic_target_batch_norm_stats",
             "_train_stats",

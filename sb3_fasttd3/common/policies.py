@@ -7,15 +7,25 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel, BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp, get_actor_critic_arch
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    get_actor_critic_arch,
+)
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_fasttd3.common.distributional import expectation, make_support
 from sb3_fasttd3.common.fused import fused_dtypes, mlp_forward
 from sb3_fasttd3.common.normalization import ObservationNormalizer
+from sb3_fasttd3.common.simba import make_network
 
-DEFAULT_NET_ARCH = {"pi": [512, 256, 128], "qf": [1024, 512, 256]}
+#: Default network sizes: the paper's MLPs; SimbaV2's recommended widths and blocks (the FastTD3 reference's recipe)
+DEFAULT_NET_ARCH = {
+    "mlp": {"pi": [512, 256, 128], "qf": [1024, 512, 256]},
+    "simbav2": {"pi": [256], "qf": [512, 512]},
+}
 #: (actor key, critic-only key) pairs of the asymmetric Dict observations of common simulators:
 #: MuJoCo Playground and EnvPool's Playground ports, then IsaacLab
 ASYMMETRIC_KEY_CONVENTIONS = (("state", "privileged_state"), ("policy", "critic"))
@@ -78,6 +88,8 @@ class DistributionalCritic(BaseModel):
     :param share_features_extractor: Whether the features extractor is the actor's (then the critic
         loss does not train it, as in SB3's TD3)
     :param fused: Dtypes in which Linear+ReLU layers run fused (see :func:`~sb3_fasttd3.common.fused.fused_dtypes`)
+    :param network: ``"mlp"`` or ``"simbav2"`` (see :func:`~sb3_fasttd3.common.simba.make_network`)
+    :param simnorm_group_size: SimNorm on the penultimate features, with groups of this size (None: none)
     """
 
     support: th.Tensor
@@ -96,6 +108,8 @@ class DistributionalCritic(BaseModel):
         n_critics: int = 2,
         share_features_extractor: bool = False,
         fused: frozenset[th.dtype] = frozenset(),
+        network: str = "mlp",
+        simnorm_group_size: int | None = None,
     ):
         super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=False)
         self.n_critics = n_critics
@@ -103,7 +117,8 @@ class DistributionalCritic(BaseModel):
         self.fused = fused
         action_dim = get_action_dim(action_space)
         self.q_networks = nn.ModuleList(
-            nn.Sequential(*create_mlp(features_dim + action_dim, num_atoms, net_arch, activation_fn)) for _ in range(n_critics)
+            make_network(network, features_dim + action_dim, num_atoms, net_arch, activation_fn, simnorm_group_size)
+            for _ in range(n_critics)
         )
         self.register_buffer("support", make_support(v_min, v_max, num_atoms))
 
@@ -201,11 +216,16 @@ class FastPolicy(BasePolicy):
     :param num_atoms: Number of atoms of the critic's support
     :param v_min: Smallest value of the support
     :param v_max: Largest value of the support
-    :param net_arch: Hidden sizes: ``dict(pi=[...], qf=[...])``, or one list for both networks.
-        Default: ``dict(pi=[512, 256, 128], qf=[1024, 512, 256])``
-    :param activation_fn: Activation function of both networks
+    :param net_arch: Hidden sizes: ``dict(pi=[...], qf=[...])``, or one list for both networks; for
+        SimbaV2 one width per block. Default: ``dict(pi=[512, 256, 128], qf=[1024, 512, 256])`` (MLP),
+        ``dict(pi=[256], qf=[512, 512])`` (SimbaV2)
+    :param activation_fn: Activation function of both networks (MLP)
+    :param network: ``"mlp"`` or ``"simbav2"`` (:mod:`~sb3_fasttd3.common.simba`; default: the policy's
+        ``default_network``, ``"simbav2"`` for the ``SimbaV2Policy`` aliases)
+    :param simnorm: SimNorm on the penultimate features: a group size for both networks, or
+        ``dict(pi=..., qf=...)`` for either; None: no SimNorm
     :param features_extractor_class: SB3 features extractor of each network, built on the part of the
-        observation space that network sees
+        observation space that network sees (default: ``FlattenExtractor``, ``CombinedExtractor`` for Dict spaces)
     :param features_extractor_kwargs: Keyword arguments of the features extractor
     :param share_features_extractor: The critic uses the actor's features extractor, which only the
         actor loss trains (as in SB3's TD3); needs the critic to see the actor's keys only
@@ -225,6 +245,8 @@ class FastPolicy(BasePolicy):
     actor: FastActor
     critic: DistributionalCritic
     critic_target: DistributionalCritic
+    #: The network of the policy when ``network`` is not given (the SimbaV2 aliases set ``"simbav2"``)
+    default_network = "mlp"
 
     def __init__(
         self,
@@ -236,7 +258,9 @@ class FastPolicy(BasePolicy):
         v_max: float,
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
-        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        network: str | None = None,
+        simnorm: int | dict[str, int] | None = None,
+        features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         features_extractor_kwargs: dict[str, Any] | None = None,
         share_features_extractor: bool = False,
         normalize_images: bool = False,
@@ -254,6 +278,8 @@ class FastPolicy(BasePolicy):
         if optimizer_class in (th.optim.Adam, th.optim.AdamW):
             # One kernel per step for all parameters, with the step count kept on the device (no host sync)
             optimizer_kwargs.setdefault("fused", True)
+        if features_extractor_class is None:
+            features_extractor_class = CombinedExtractor if isinstance(observation_space, spaces.Dict) else FlattenExtractor
         super().__init__(
             observation_space,
             action_space,
@@ -264,8 +290,12 @@ class FastPolicy(BasePolicy):
             squash_output=True,
             normalize_images=normalize_images,
         )
-        self.net_arch = DEFAULT_NET_ARCH if net_arch is None else net_arch
+        self.network = network or self.default_network
+        self.net_arch = DEFAULT_NET_ARCH[self.network] if net_arch is None else net_arch
         self.activation_fn = activation_fn
+        self.simnorm = simnorm
+        groups = simnorm if isinstance(simnorm, dict) else {"pi": simnorm, "qf": simnorm}
+        self.actor_simnorm, self.critic_simnorm = groups.get("pi"), groups.get("qf")
         self.n_critics = n_critics
         self.normalize_obs = normalize_obs
         self.share_features_extractor = share_features_extractor
@@ -334,6 +364,8 @@ class FastPolicy(BasePolicy):
             n_critics=self.n_critics,
             share_features_extractor=features_extractor is not None,
             fused=self.fused,
+            network=self.network,
+            simnorm_group_size=self.critic_simnorm,
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -346,6 +378,8 @@ class FastPolicy(BasePolicy):
                 v_max=self.v_max,
                 net_arch=self.net_arch,
                 activation_fn=self.activation_fn,
+                network=self.network,
+                simnorm=self.simnorm,
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
                 share_features_extractor=self.share_features_extractor,

@@ -15,6 +15,7 @@ from torch import nn
 
 from sb3_fasttd3.common.acceleration import AMP_CHOICES, COMPILE_MODES
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, check_timeout_handling
+from sb3_fasttd3.common.simba import NETWORKS
 
 #: Observation spaces (or parts of a Dict space) the policies preprocess, as SB3 does
 SUPPORTED_OBSERVATION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
@@ -204,6 +205,17 @@ def check_policy_kwargs(checker: ArgumentChecker, policy_kwargs: dict[str, Any] 
     for key in ("share_features_extractor", "normalize_images"):
         if key in kwargs:
             checker.choice(f"policy_kwargs['{key}']", kwargs[key], (True, False))
+    if kwargs.get("network") is not None:
+        checker.choice("policy_kwargs['network']", kwargs["network"], NETWORKS)
+    simnorm = kwargs.get("simnorm")
+    if simnorm is not None:
+        groups = simnorm if isinstance(simnorm, dict) else {"pi": simnorm, "qf": simnorm}
+        valid = set(groups) <= {"pi", "qf"} and all(
+            isinstance(size, numbers.Integral) and not isinstance(size, bool) and size >= 1 for size in groups.values()
+        )
+        checker.require(
+            valid, f"policy_kwargs['simnorm'] must be a group size (integer >= 1) or dict(pi=..., qf=...) (got {simnorm!r})"
+        )
 
 
 def check_policy(checker: ArgumentChecker, algorithm: type, policy: Any, policy_kwargs: dict[str, Any] | None) -> None:

@@ -13,7 +13,14 @@ from sb3_fasttd3.common.policies import DistributionalCritic
 from sb3_fasttd3.common.type_aliases import TensorObs
 from sb3_fasttd3.common.utils import frozen, weighted_mean
 from sb3_fasttd3.common.validation import ArgumentChecker, check_off_policy_arguments
-from sb3_fasttd3.fastsac.policies import FastSACPolicy, GaussianActor, MlpPolicy, MultiInputPolicy
+from sb3_fasttd3.fastsac.policies import (
+    FastSACPolicy,
+    GaussianActor,
+    MlpPolicy,
+    MultiInputPolicy,
+    SimbaV2MultiInputPolicy,
+    SimbaV2Policy,
+)
 
 SelfFastSAC = TypeVar("SelfFastSAC", bound="FastSAC")
 
@@ -69,7 +76,12 @@ class FastSAC(FastOffPolicyAlgorithm):
         are accepted for SB3's signature and unused
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "MultiInputPolicy": MultiInputPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+        "SimbaV2Policy": SimbaV2Policy,
+        "SimbaV2MultiInputPolicy": SimbaV2MultiInputPolicy,
+    }
     policy: FastSACPolicy
     actor: GaussianActor
     critic: DistributionalCritic
@@ -134,37 +146,7 @@ class FastSAC(FastOffPolicyAlgorithm):
             use_sde is False, "use_sde=True is not supported: FastSAC explores with its policy's Gaussian samples (no gSDE)"
         )
         checker.raise_problems()
-        super().__init__(
-            policy,
-            env,
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            use_cdq=use_cdq,
-            num_atoms=num_atoms,
-            v_min=v_min,
-            v_max=v_max,
-            normalize_obs=normalize_obs,
-            normalize_reward=normalize_reward,
-            amp=amp,
-            compile=compile,
-            stats_window_size=stats_window_size,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-        )
+        super().__init__(**self._shared_arguments(locals()))
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.target_update_interval = target_update_interval
@@ -221,9 +203,7 @@ class FastSAC(FastOffPolicyAlgorithm):
             # The target actions are sampled with the actor in evaluation mode (as FastTD3's)
             self.actor.set_training_mode(False)
             critic_loss, critic_stats = self._critic_loss_fn(data)
-            self.critic.optimizer.zero_grad(set_to_none=True)
-            critic_loss.backward()
-            self.critic.optimizer.step()
+            self._optimizer_step(self.critic.optimizer, critic_loss)
             self._record_training(critic_loss=critic_loss, **critic_stats, ent_coef=self._current_ent_coef().squeeze())
 
             if self._n_updates % self.policy_delay == 0:
@@ -231,15 +211,11 @@ class FastSAC(FastOffPolicyAlgorithm):
                 # The actor loss differentiates through the critic but needs none of its weight gradients
                 with frozen(self._critic_trained_params):
                     actor_loss, log_prob = self._actor_loss_fn(data)
-                    self.actor.optimizer.zero_grad(set_to_none=True)
-                    actor_loss.backward()
-                self.actor.optimizer.step()
+                    self._optimizer_step(self.actor.optimizer, actor_loss)
                 self._record_training(actor_loss=actor_loss)
                 if self.ent_coef_optimizer is not None:
                     ent_coef_loss = self._ent_coef_loss(log_prob, data.weights)
-                    self.ent_coef_optimizer.zero_grad(set_to_none=True)
-                    ent_coef_loss.backward()
-                    self.ent_coef_optimizer.step()
+                    self._optimizer_step(self.ent_coef_optimizer, ent_coef_loss)
                     self._record_training(ent_coef_loss=ent_coef_loss)
 
             if self._n_updates % self.target_update_interval == 0:

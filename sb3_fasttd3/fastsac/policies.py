@@ -5,7 +5,7 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, create_mlp
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 from torch.nn import functional as F
@@ -13,6 +13,7 @@ from torch.nn import functional as F
 from sb3_fasttd3.common.fused import mlp_forward
 from sb3_fasttd3.common.normalization import ObservationNormalizer
 from sb3_fasttd3.common.policies import FastActor, FastPolicy
+from sb3_fasttd3.common.simba import make_network
 
 #: Bounds of the actor's log standard deviation (the FastSAC authors'; SB3's SAC clamps to [-20, 2])
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -54,8 +55,11 @@ class GaussianActor(FastActor):
     :param activation_fn: Activation after each hidden layer
     :param log_std_min: Smallest log standard deviation
     :param log_std_max: Largest log standard deviation
-    :param output_init_std: Standard deviation of the mean head's initial weights (zero bias)
+    :param output_init_std: Standard deviation of the MLP's initial output weights of the mean (zero bias)
     :param fused: Dtypes in which Linear+ReLU layers run fused (see :func:`~sb3_fasttd3.common.fused.fused_dtypes`)
+    :param network: ``"mlp"`` or ``"simbav2"`` (see :func:`~sb3_fasttd3.common.simba.make_network`); its
+        ``2 * action_dim`` outputs are the mean and the unbounded log standard deviation
+    :param simnorm_group_size: SimNorm on the penultimate features, with groups of this size (None: none)
     """
 
     def __init__(
@@ -71,22 +75,22 @@ class GaussianActor(FastActor):
         log_std_max: float = LOG_STD_MAX,
         output_init_std: float = 0.01,
         fused: frozenset[th.dtype] = frozenset(),
+        network: str = "mlp",
+        simnorm_group_size: int | None = None,
     ):
         super().__init__(observation_space, action_space, features_extractor, obs_normalizer, fused)
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
-        self.latent_pi = nn.Sequential(*create_mlp(features_dim, -1, net_arch, activation_fn))
-        latent_dim = net_arch[-1] if net_arch else features_dim
-        self.mu = nn.Linear(latent_dim, self.action_dim)
-        self.log_std = nn.Linear(latent_dim, self.action_dim)
-        nn.init.normal_(self.mu.weight, 0.0, output_init_std)
-        nn.init.zeros_(self.mu.bias)
+        self.net = make_network(network, features_dim, 2 * self.action_dim, net_arch, activation_fn, simnorm_group_size)
+        output_layer = self.net[-1]
+        if isinstance(output_layer, nn.Linear):  # (SimbaV2's head has its own initialisation)
+            nn.init.normal_(output_layer.weight[: self.action_dim], 0.0, output_init_std)
+            nn.init.zeros_(output_layer.bias[: self.action_dim])
 
     def distribution(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """:return: The mean and the bounded log standard deviation before the tanh, float32."""
-        latent = mlp_forward(self.latent_pi, self.features_extractor(obs), fused=self.fused)
-        unbounded = self.log_std(latent).float().tanh()
-        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (unbounded + 1.0)
-        return self.mu(latent).float(), log_std
+        mean, unbounded = mlp_forward(self.net, self.features_extractor(obs), fused=self.fused).float().chunk(2, dim=-1)
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (unbounded.tanh() + 1.0)
+        return mean, log_std
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """:return: Sampled actions in [-1, 1] (reparameterised) and their log-probabilities, ``[batch]``."""
@@ -141,6 +145,8 @@ class FastSACPolicy(FastPolicy):
             self.log_std_max,
             self.actor_output_init_std,
             self.fused,
+            self.network,
+            self.actor_simnorm,
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -156,11 +162,12 @@ class FastSACPolicy(FastPolicy):
         return self.actor(self.obs_normalizer(observation))
 
 
-MlpPolicy = FastSACPolicy
+class SimbaV2Policy(FastSACPolicy):
+    """FastSAC's policy with SimbaV2 networks (``network="simbav2"``): see :mod:`sb3_fasttd3.common.simba`."""
+
+    default_network = "simbav2"
 
 
-class MultiInputPolicy(FastSACPolicy):
-    """FastSAC policy for Dict observations (asymmetric actor-critic), with SB3's ``CombinedExtractor`` by default."""
-
-    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any):
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+# (The policies choose their features extractor by the observation space: one class serves both aliases)
+MlpPolicy = MultiInputPolicy = FastSACPolicy
+SimbaV2MultiInputPolicy = SimbaV2Policy

@@ -12,7 +12,14 @@ from sb3_fasttd3.common.policies import DistributionalCritic
 from sb3_fasttd3.common.type_aliases import TensorObs
 from sb3_fasttd3.common.utils import frozen, weighted_mean
 from sb3_fasttd3.common.validation import ArgumentChecker, check_off_policy_arguments
-from sb3_fasttd3.fasttd3.policies import Actor, FastTD3Policy, MlpPolicy, MultiInputPolicy
+from sb3_fasttd3.fasttd3.policies import (
+    Actor,
+    FastTD3Policy,
+    MlpPolicy,
+    MultiInputPolicy,
+    SimbaV2MultiInputPolicy,
+    SimbaV2Policy,
+)
 
 SelfFastTD3 = TypeVar("SelfFastTD3", bound="FastTD3")
 
@@ -84,7 +91,12 @@ class FastTD3(FastOffPolicyAlgorithm):
     :param _init_setup_model: Whether or not to build the networks at the creation of the instance
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "MultiInputPolicy": MultiInputPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+        "SimbaV2Policy": SimbaV2Policy,
+        "SimbaV2MultiInputPolicy": SimbaV2MultiInputPolicy,
+    }
     policy: FastTD3Policy
     actor: Actor
     critic: DistributionalCritic
@@ -138,37 +150,7 @@ class FastTD3(FastOffPolicyAlgorithm):
         checker.number("std_max", std_max, 0.0)
         checker.require(not std_min > std_max, f"std_min must not exceed std_max (got std_min={std_min}, std_max={std_max})")
         checker.raise_problems()
-        super().__init__(
-            policy,
-            env,
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            use_cdq=use_cdq,
-            num_atoms=num_atoms,
-            v_min=v_min,
-            v_max=v_max,
-            normalize_obs=normalize_obs,
-            normalize_reward=normalize_reward,
-            amp=amp,
-            compile=compile,
-            stats_window_size=stats_window_size,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-        )
+        super().__init__(**self._shared_arguments(locals()))
         self.policy_delay = policy_delay
         self.target_policy_noise = target_policy_noise
         self.target_noise_clip = target_noise_clip
@@ -217,9 +199,7 @@ class FastTD3(FastOffPolicyAlgorithm):
             # Target actions come from the online actor in evaluation mode (SB3's TD3 uses its target actor)
             self.actor.set_training_mode(False)
             critic_loss, critic_stats = self._critic_loss_fn(data)
-            self.critic.optimizer.zero_grad(set_to_none=True)
-            critic_loss.backward()
-            self.critic.optimizer.step()
+            self._optimizer_step(self.critic.optimizer, critic_loss)
             self._record_training(critic_loss=critic_loss, **critic_stats)
 
             if self._n_updates % self.policy_delay == 0:
@@ -227,9 +207,7 @@ class FastTD3(FastOffPolicyAlgorithm):
                 # The actor loss differentiates through the critic but needs none of its weight gradients
                 with frozen(self._critic_trained_params):
                     actor_loss = self._actor_loss_fn(data)
-                    self.actor.optimizer.zero_grad(set_to_none=True)
-                    actor_loss.backward()
-                self.actor.optimizer.step()
+                    self._optimizer_step(self.actor.optimizer, actor_loss)
                 self._record_training(actor_loss=actor_loss)
 
             # After every critic step (the actor step reads the critics only, not their targets)

@@ -4,13 +4,14 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, create_mlp
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
 from sb3_fasttd3.common.fused import mlp_forward
 from sb3_fasttd3.common.normalization import ObservationNormalizer
 from sb3_fasttd3.common.policies import FastActor, FastPolicy
+from sb3_fasttd3.common.simba import make_network
 
 
 class Actor(FastActor):
@@ -25,9 +26,11 @@ class Actor(FastActor):
     :param features_dim: Number of features
     :param obs_normalizer: The policy's observation normaliser
     :param activation_fn: Activation after each hidden layer
-    :param output_init_std: Standard deviation of the output layer's initial weights (zero bias),
+    :param output_init_std: Standard deviation of the MLP's output layer's initial weights (zero bias),
         so that the initial policy is close to the zero action
     :param fused: Dtypes in which Linear+ReLU layers run fused (see :func:`~sb3_fasttd3.common.fused.fused_dtypes`)
+    :param network: ``"mlp"`` or ``"simbav2"`` (see :func:`~sb3_fasttd3.common.simba.make_network`)
+    :param simnorm_group_size: SimNorm on the penultimate features, with groups of this size (None: none)
     """
 
     def __init__(
@@ -41,13 +44,17 @@ class Actor(FastActor):
         activation_fn: type[nn.Module] = nn.ReLU,
         output_init_std: float = 0.01,
         fused: frozenset[th.dtype] = frozenset(),
+        network: str = "mlp",
+        simnorm_group_size: int | None = None,
     ):
         super().__init__(observation_space, action_space, features_extractor, obs_normalizer, fused)
-        self.mu = nn.Sequential(*create_mlp(features_dim, self.action_dim, net_arch, activation_fn, squash_output=True))
+        self.mu = make_network(
+            network, features_dim, self.action_dim, net_arch, activation_fn, simnorm_group_size, squash_output=True
+        )
         output_layer = self.mu[-2]
-        assert isinstance(output_layer, nn.Linear)
-        nn.init.normal_(output_layer.weight, 0.0, output_init_std)
-        nn.init.zeros_(output_layer.bias)
+        if isinstance(output_layer, nn.Linear):  # (SimbaV2's head has its own initialisation)
+            nn.init.normal_(output_layer.weight, 0.0, output_init_std)
+            nn.init.zeros_(output_layer.bias)
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         # (TD3's actor is deterministic: exploration noise is added by the algorithm)
@@ -80,6 +87,8 @@ class FastTD3Policy(FastPolicy):
             self.activation_fn,
             self.actor_output_init_std,
             self.fused,
+            self.network,
+            self.actor_simnorm,
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -95,14 +104,12 @@ class FastTD3Policy(FastPolicy):
         return (action + noise_std * th.randn_like(action)).clamp(-1.0, 1.0)
 
 
-MlpPolicy = FastTD3Policy
+class SimbaV2Policy(FastTD3Policy):
+    """FastTD3's policy with SimbaV2 networks (``network="simbav2"``): see :mod:`sb3_fasttd3.common.simba`."""
+
+    default_network = "simbav2"
 
 
-class MultiInputPolicy(FastTD3Policy):
-    """
-    FastTD3 policy for Dict observations (asymmetric actor-critic); see :class:`FastTD3Policy`.
-    Its default features extractor is SB3's ``CombinedExtractor`` (each key flattened, then concatenated).
-    """
-
-    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any):
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+# (The policies choose their features extractor by the observation space: one class serves both aliases)
+MlpPolicy = MultiInputPolicy = FastTD3Policy
+SimbaV2MultiInputPolicy = SimbaV2Policy

@@ -25,13 +25,23 @@ ALGORITHMS = ("fasttd3", "fastsac")
 BACKENDS = {"envpool": make_envpool_env, "playground": make_playground_env}
 
 
-def hyperparams_file(algo: str = "fasttd3", gpu: bool = False) -> Path:
-    """:return: The tuned file of ``algo`` (used when no ``-conf`` is given), or its paper-scale (GPU) file."""
-    return hyperparams.path(f"{algo}_gpu.yml" if gpu else f"{algo}.yml")
+#: The shipped hyperparameter files of each algorithm, by variant: ``"cpu"`` (tuned on a 2-core CPU, the
+#: default of ``--algo``), ``"gpu"`` (paper scale), and FastTD3 with SimbaV2 networks on either
+VARIANTS = {"fasttd3": ("cpu", "gpu", "simbav2", "simbav2_gpu"), "fastsac": ("cpu", "gpu")}
+
+
+def hyperparams_file(algo: str = "fasttd3", variant: str = "cpu") -> Path:
+    """
+    :param variant: One of ``VARIANTS[algo]``
+    :return: ``hyperparams/<algo>.yml`` for ``"cpu"`` (used when no ``-conf`` is given), else ``<algo>_<variant>.yml``
+    """
+    if variant not in VARIANTS.get(algo, ()):
+        raise ValueError(f"No {variant!r} hyperparameters for {algo!r}: the shipped files are {VARIANTS}")
+    return hyperparams.path(f"{algo}.yml" if variant == "cpu" else f"{algo}_{variant}.yml")
 
 
 #: FastTD3's tuned and paper-scale files
-HYPERPARAMS_FILE, GPU_HYPERPARAMS_FILE = hyperparams_file("fasttd3"), hyperparams_file("fasttd3", gpu=True)
+HYPERPARAMS_FILE, GPU_HYPERPARAMS_FILE = hyperparams_file("fasttd3"), hyperparams_file("fasttd3", "gpu")
 
 
 def algorithm_classes() -> dict[str, type]:
@@ -50,16 +60,16 @@ class TunedEntry(NamedTuple):
     kwargs: dict[str, Any]
 
 
-def tuned_hyperparameters(env_id: str, gpu: bool = False, algo: str = "fasttd3") -> TunedEntry:
+def tuned_hyperparameters(env_id: str, variant: str = "cpu", algo: str = "fasttd3") -> TunedEntry:
     """
-    The entry of ``hyperparams/<algo>.yml`` (or of ``<algo>_gpu.yml``) for ``env_id``, with its
-    ``policy_kwargs`` string evaluated as RL Zoo does.
+    The entry for ``env_id`` of the file :func:`hyperparams_file` names, with its ``policy_kwargs``
+    string evaluated as RL Zoo does.
 
     :raises KeyError: If the file has no entry for ``env_id``, listing the ones it has
     """
     from torch import nn
 
-    path = hyperparams_file(algo, gpu)
+    path = hyperparams_file(algo, variant)
     entries = hyperparams.load(path.name)
     if env_id not in entries:
         raise KeyError(f"No {algo} hyperparameters for {env_id!r} in {path}; entries: {sorted(entries)}")
