@@ -145,12 +145,12 @@ def test_damaged_or_foreign_files_are_refused_saying_what_they_are(tmp_path):
     with zipfile.ZipFile(tmp_path / "model.zip") as archive:
         files = {name: archive.read(name) for name in archive.namelist()}
     data = json.loads(files["data"])
-    data["_fasttd3_checkpoint_format"], data["_fasttd3_version"] = 1, "0.1.0"
+    data["_fasttd3_checkpoint_format"], data["_fasttd3_version"] = 2, "0.1.0"
     with zipfile.ZipFile(tmp_path / "old.zip", "w") as archive:
         for name, value in files.items():
             archive.writestr(name, json.dumps(data) if name == "data" else value)
     with pytest.raises(
-        CheckpointError, match=r"saved by sb3-fasttd3 0\.1\.0 \(checkpoint format 1\).*Load it with sb3-fasttd3==0\.1\.0"
+        CheckpointError, match=r"saved by sb3-fasttd3 0\.1\.0 \(checkpoint format 2\).*Load it with sb3-fasttd3==0\.1\.0"
     ):
         FastTD3.load(tmp_path / "old.zip")
     # Other spaces than the env's

@@ -18,8 +18,10 @@ from stable_baselines3.common.save_util import json_to_data
 from sb3_fasttd3.version import __version__
 
 #: Version of the layout of saved models; a checkpoint with another one is refused at load time.
-#: 2: per-key observation normalisers, features extractors, the algorithm's name, RNG and rollout state
-CHECKPOINT_FORMAT = 2
+#: 2 (0.1.0): per-key observation normalisers, features extractors, the algorithm's name, RNG and rollout state
+#: 3 (0.2.0): FastSAC's actor as one network whose outputs are the mean and the log std (``net.*`` for
+#: ``latent_pi.*``, ``mu``, ``log_std``); the policies' ``network`` and ``simnorm`` arguments
+CHECKPOINT_FORMAT = 3
 #: The first bytes of every zip file
 ZIP_SIGNATURE = b"PK\x03\x04"
 
