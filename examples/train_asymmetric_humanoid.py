@@ -1,10 +1,12 @@
 """Train an asymmetric FastTD3 on the T1 humanoid: the actor sees ``state``, the critic also ``privileged_state``.
 
-    python examples/train_asymmetric_humanoid.py                       # CPU: EnvPool's T1 port, offline
-    python examples/train_asymmetric_humanoid.py --backend playground  # GPU: MuJoCo Playground (downloads the robot)
+    python examples/train_asymmetric_humanoid.py                                          # EnvPool's T1 port, CPU
+    python examples/train_asymmetric_humanoid.py --backend playground --variant gpu --device cuda  # the paper's run
 
-The settings are the ``hyperparams`` entries of the RL Zoo files: ``fasttd3.yml`` (CPU-sized) for
-EnvPool, ``fasttd3_gpu.yml`` (the paper's: 1024 envs, batch 32768) for Playground.
+Both backends run offline: Playground's T1 reads its robot files from the packaged menagerie (the
+``[playground]`` extra), with pushes and domain randomisation off as in the reference. The settings are
+the ``hyperparams`` entries of the RL Zoo files: ``fasttd3.yml`` (``--variant cpu``, CPU-sized) or
+``fasttd3_gpu.yml`` (``--variant gpu``, the paper's: 1024 envs, batch 32768).
 """
 
 import argparse
@@ -24,6 +26,7 @@ TASKS = {"envpool": "envpool/T1JoystickFlatTerrain-v1", "playground": "playgroun
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--backend", choices=list(TASKS), default="envpool")
+    parser.add_argument("--variant", choices=["cpu", "gpu"], default="cpu", help="hyperparameter file")
     parser.add_argument("--timesteps", type=int, default=None, help="default: the entry's n_timesteps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="auto")
@@ -31,7 +34,7 @@ def main() -> None:
     args = parser.parse_args()
 
     env_id = TASKS[args.backend]
-    entry = tuned_hyperparameters(env_id, "gpu" if args.backend == "playground" else "cpu")
+    entry = tuned_hyperparameters(env_id, args.variant)
     timesteps = args.timesteps or entry.n_timesteps
     env = make_backend_env(env_id, entry.n_envs, seed=args.seed)
     model = FastTD3(entry.policy, env, seed=args.seed, device=args.device, **entry.kwargs)

@@ -111,7 +111,29 @@ envpool/T1JoystickFlatTerrain-v1: &playground-cpu
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
 
 # The T1 settings, not trained separately
+envpool/T1JoystickRoughTerrain-v1:
+  <<: *playground-cpu
+
 envpool/G1JoystickFlatTerrain-v1:
+  <<: *playground-cpu
+
+envpool/G1JoystickRoughTerrain-v1:
+  <<: *playground-cpu
+
+# Playground's own T1/G1 humanoids (JAX on CPU; robot files from the packaged menagerie, no download): the EnvPool
+# port's settings, with pushes and domain randomisation off as in the reference (env_kwargs domain_randomization /
+# push_perturbations turn them on). 2-core CPU without AMX, seed 0, 600 s beside the EnvPool run: 22k transitions
+# (JAX compiled for the first 156 s), training return 0.001 against EnvPool's 0.008 (32k): neither learned yet
+playground/T1JoystickFlatTerrain:
+  <<: *playground-cpu
+
+playground/T1JoystickRoughTerrain:
+  <<: *playground-cpu
+
+playground/G1JoystickFlatTerrain:
+  <<: *playground-cpu
+
+playground/G1JoystickRoughTerrain:
   <<: *playground-cpu
 
 # MuJoCo Playground backend (pip install 'sb3-fasttd3[playground]', JAX): --env playground/<task>.

@@ -4,7 +4,8 @@
 # Not measured yet: no GPU was available when they were written (see benchmarks/README.md).
 
 # MuJoCo Playground, the paper's settings: 1024 envs, gamma 0.97, support +-10.
-# Its locomotion tasks download robot files on first use (they need internet access).
+# The humanoids' robot files come from the packaged menagerie (the [playground] extra), no download; pushes and
+# domain randomisation are off as in the reference (env_kwargs push_perturbations / domain_randomization).
 playground/T1JoystickFlatTerrain: &playground-gpu
   n_timesteps: !!float 1e8
   policy: 'MultiInputPolicy'

@@ -4,7 +4,8 @@
 #      and compile="reduce-overhead" (CUDA graphs with the per-step marker), against SB3's TD3;
 #   2. the projection forms on CUDA;
 #   3. FastTD3 on MuJoCo Playground T1JoystickFlatTerrain for a fixed wall-clock (falls back to the
-#      offline CheetahRun when the robot files cannot be downloaded).
+#      offline CheetahRun when the robot files cannot be downloaded);
+#   4. the same T1 run from benchmarks/gpu/train_playground_t1.sh, offline from .whl/ (when it was carried).
 # Results go to $OUT (the device tool brings them back) or benchmarks/results/gpu/.
 #   bash benchmarks/gpu/run_gpu_checks.sh [training-seconds]
 set -uo pipefail
@@ -36,3 +37,10 @@ timeout 120 python -c "from mujoco_playground import registry; registry.load('T1
 timeout $((seconds + 200)) python benchmarks/learning.py --algo fasttd3 --env "$task" --budget-seconds "$seconds" --eval-every 60 \
     --threads 4 --set device=cuda --hyperparams-file gpu --out "$out/learning_${task//\//-}.csv" > "$out/learning.log" 2>&1
 echo "done: $task"
+
+# 4. Playground T1 offline with the paper's settings, from the wheels and robot files benchmarks/gpu/prepare_wheels.sh
+#    put in .whl/ (for a bare image without this package's dependencies; skipped when .whl/ is absent)
+if [ -d .whl ]; then
+    OUT="$out/playground_t1" timeout $((seconds + 700)) bash benchmarks/gpu/train_playground_t1.sh "$seconds" > "$out/playground_t1.log" 2>&1
+    echo "done: playground T1 from .whl (rc $?)"
+fi
