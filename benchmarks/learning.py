@@ -10,6 +10,10 @@ file of metadata (command, hyperparameters, machine, threads) next to it.
 Example::
 
     python benchmarks/learning.py --algo fasttd3 --env HalfCheetah-v5 --seed 0 --budget-seconds 1800
+
+Under ``torchrun`` (FastTD3/FastSAC data-parallel, one model over the ranks), rank 0 evaluates, decides
+when the budget is spent (its decision is broadcast at every step, so that the ranks stop together)
+and writes the files; ``transitions`` counts those of all ranks.
 """
 
 import argparse
@@ -20,6 +24,7 @@ import time
 from pathlib import Path
 
 import torch as th
+import torch.distributed as dist
 import yaml
 from sb3_contrib import TQC
 from stable_baselines3 import SAC, TD3
@@ -31,6 +36,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 sys.path.insert(0, str(Path(__file__).parent))
 from common import load_hyperparams, machine_info, to_constructor_kwargs
 
+from sb3_fasttd3.common.distributed import is_main_process, launched_ranks
 from sb3_fasttd3.zoo import algorithm_classes, backend_task, make_backend_env
 
 ALGOS = {**algorithm_classes(), "td3": TD3, "sac": SAC, "tqc": TQC}
@@ -56,7 +62,7 @@ class WallClockEvaluation(BaseCallback):
         self.eval_seconds += time.perf_counter() - started
         row = {
             "wall_clock_s": round(self.training_seconds(), 2),
-            "transitions": self.model.num_timesteps,
+            "transitions": self.model.num_timesteps * launched_ranks(),
             "gradient_steps": self.model._n_updates,
             "eval_return_mean": round(float(mean), 2),
             "eval_return_std": round(float(std), 2),
@@ -74,13 +80,21 @@ class WallClockEvaluation(BaseCallback):
 
     def _on_step(self) -> bool:
         elapsed = self.training_seconds()
-        if elapsed >= self.next_evaluation:
-            self._evaluate()
+        evaluate, go_on = elapsed >= self.next_evaluation, elapsed < self.budget
+        if launched_ranks() > 1:
+            # Rank 0's clock decides for every rank (each rank must make the same number of steps)
+            decision = th.tensor([evaluate, go_on])
+            dist.broadcast(decision, src=0)
+            evaluate, go_on = bool(decision[0]), bool(decision[1])
+        if evaluate:
+            if is_main_process():
+                self._evaluate()
             self.next_evaluation += self.every
-        return elapsed < self.budget
+        return go_on
 
     def _on_training_end(self) -> None:
-        self._evaluate()
+        if is_main_process():
+            self._evaluate()
 
 
 def parse_overrides(pairs: list[str]) -> dict:
@@ -137,24 +151,28 @@ def main() -> None:
     kwargs = to_constructor_kwargs(hyperparams, env.action_space.shape[0])
     model = ALGOS[args.algo](hyperparams.get("policy", "MlpPolicy"), env, seed=args.seed, verbose=0, **kwargs)
 
+    launcher = f"torchrun --nproc_per_node={launched_ranks()}" if launched_ranks() > 1 else "python"
     metadata = {
-        "command": " ".join(["python", *sys.argv]),
+        "command": " ".join([launcher, *sys.argv]),
         "algo": args.algo,
         "env": args.env,
         "seed": args.seed,
         "hyperparams_entry": entry,
         "hyperparams": {key: str(value) for key, value in hyperparams.items()},
         "n_envs": n_envs,
+        "ranks": launched_ranks(),
         "vec_env": args.vec_env,
         "budget_seconds": args.budget_seconds,
         "timesteps_budget": timesteps,
         "machine": machine_info(),
     }
-    out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))
+    if is_main_process():
+        out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))
     callback = WallClockEvaluation(eval_env, args.budget_seconds, args.eval_every, args.eval_episodes, out)
     model.learn(timesteps, callback=callback)
-    metadata["final"] = callback.rows[-1]
-    out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))
+    if is_main_process():
+        metadata["final"] = callback.rows[-1]
+        out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))
 
 
 if __name__ == "__main__":

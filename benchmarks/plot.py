@@ -39,6 +39,7 @@ LABELS = {
     "fasttd3-eager": "FastTD3, eager beside compile seed 2",
     "fasttd3-paired": "FastTD3, beside FastSAC (same load)",
     "fasttd3-simbav2": "FastTD3 + SimbaV2 (CPU widths)",
+    "fasttd3-2ranks": "FastTD3, 2 data-parallel ranks (torchrun)",
     "fastsac": "FastSAC",
     "td3": "SB3 TD3",
     "sac": "SB3 SAC",

@@ -37,3 +37,17 @@ def test_train_asymmetric_humanoid_example(tmp_path):
     assert "actor keys ['state'], critic-only keys ['privileged_state']" in result.stdout
     model = FastTD3.load(tmp_path / "t1.zip")
     assert model.num_timesteps == 768 and model._n_updates == 2 * (768 - 640) // 64
+
+
+@pytest.mark.slow
+def test_train_distributed_example_under_torchrun(tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPOSITORY)}
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", str(EXAMPLES / "train_distributed.py")]
+    command += ["--env", "Pendulum-v1", "--timesteps", "480", "--threads", "1", "--save-path", "p.zip"]
+    result = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    # Rank 0 alone printed and saved
+    assert result.stdout.count("Training FastTD3 on Pendulum-v1: 2 ranks x 16 envs") == 1
+    assert result.stdout.count("Pendulum-v1: 2 x 480 transitions") == 1
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["p.zip"]
+    assert FastTD3.load(tmp_path / "p.zip").num_timesteps == 480

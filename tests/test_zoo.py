@@ -5,6 +5,7 @@ import os
 import site
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import optuna
@@ -94,7 +95,7 @@ def test_literal_zoo_train_and_enjoy_with_fastsac(tmp_path):
 
 @pytest.mark.slow
 @needs_hook
-@pytest.mark.parametrize("algo", ["fasttd3", "fastsac"])
+@pytest.mark.parametrize("algo", ["fastsac"])  # (fasttd3: two workers on one storage, below)
 def test_zoo_optimize_runs_two_trials(tmp_path, algo):
     args = ["-m", "rl_zoo3.train", "--algo", algo, *TINY, "-n", "200", "-f", "logs", "-optimize"]
     args += ["--n-trials", "2", "--n-jobs", "1", "--sampler", "random", "--pruner", "none"]
@@ -102,6 +103,40 @@ def test_zoo_optimize_runs_two_trials(tmp_path, algo):
     result = run(args, tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "Number of finished trials:  2" in result.stdout
+
+
+@pytest.mark.slow
+def test_two_optimize_workers_share_one_sqlite_study(tmp_path):
+    # Two -optimize processes started together on one storage (other seeds: other sampled settings)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPOSITORY)}
+    workers = []
+    for seed in (1, 2):
+        args = ["-m", "sb3_fasttd3.zoo", "train", "--algo", "fasttd3", "--env", "Pendulum-v1", "--eval-freq", "-1"]
+        args += ["--seed", str(seed), "--num-threads", "1", "-n", "200", "-f", f"logs{seed}", "-optimize"]
+        args += ["--n-trials", "2", "--sampler", "random", "--pruner", "none", "--n-evaluations", "1"]
+        args += ["--eval-episodes", "1", "--no-optim-plots", "--storage", "sqlite:///study.db", "--study-name", "pendulum"]
+        workers.append(subprocess.Popen([sys.executable, *args], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, text=True))  # fmt: skip
+    for worker in workers:
+        _, stderr = worker.communicate(timeout=600)
+        assert worker.returncode == 0, stderr[-3000:]
+    trials = optuna.load_study(study_name="pendulum", storage=f"sqlite:///{tmp_path / 'study.db'}").trials
+    assert sorted(trial.number for trial in trials) == [0, 1, 2, 3]
+    assert all(trial.state == optuna.trial.TrialState.COMPLETE for trial in trials)
+    assert len({trial.params["learning_rate"] for trial in trials}) == 4
+
+
+@pytest.mark.slow
+def test_zoo_under_torchrun_writes_one_run(tmp_path):
+    # Two data-parallel ranks through the package's zoo route: one run folder, one model, no leftovers
+    args = ["-m", "torch.distributed.run", "--nproc_per_node=2", "-m", "sb3_fasttd3.zoo", "train", "--algo", "fasttd3"]
+    result = run([*args, *TINY, "-n", "320", "-f", "logs"], tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert [path.name for path in (tmp_path / "logs" / "fasttd3").iterdir()] == ["Pendulum-v1_1"]
+    model = FastTD3.load(trained_model(tmp_path / "logs"))
+    assert model.num_timesteps == 320  # per rank
+    assert len(list((tmp_path / "logs" / "fasttd3" / "Pendulum-v1_1").glob("*.monitor.csv"))) == model.n_envs
+    assert not list(Path(tempfile.gettempdir()).glob("sb3_fasttd3_rank1_*"))
 
 
 @pytest.mark.slow

@@ -5,6 +5,8 @@ import time
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_fasttd3.common.distributed import is_main_process
+
 
 class ProgressLogCallback(BaseCallback):
     """
@@ -12,7 +14,8 @@ class ProgressLogCallback(BaseCallback):
     the transitions collected and their rate, and the mean return of the recent episodes (SB3's
     ``ep_info_buffer``, filled by the ``Monitor`` wrapper or by tensor-step envs). It complements
     ``progress_bar=True``, and SB3's log tables, which come every ``log_interval`` episodes: with
-    many parallel envs and long episodes, minutes apart.
+    many parallel envs and long episodes, minutes apart. In a distributed run rank 0 alone prints
+    (its own transitions and episodes).
 
     :param interval_seconds: Seconds between two lines
     :param verbose: Verbosity level (unused: the lines are the callback's purpose)
@@ -23,20 +26,24 @@ class ProgressLogCallback(BaseCallback):
         self.interval_seconds = interval_seconds
         self._start = self._last = 0.0
         self._start_timesteps = 0
+        self._prints = True
 
     def _on_training_start(self) -> None:
         self._start = self._last = time.perf_counter()
         self._start_timesteps = self.num_timesteps
+        self._prints = is_main_process()
 
     def _on_step(self) -> bool:
         now = time.perf_counter()
         if now - self._last >= self.interval_seconds:
             self._last = now
-            print(self.progress_line(now), flush=True)
+            if self._prints:
+                print(self.progress_line(now), flush=True)
         return True
 
     def _on_training_end(self) -> None:
-        print(self.progress_line(time.perf_counter()), flush=True)
+        if self._prints:
+            print(self.progress_line(time.perf_counter()), flush=True)
 
     def progress_line(self, now: float) -> str:
         """:return: ``[elapsed] transitions (per second), return`` of the run so far."""

@@ -1,6 +1,8 @@
 """Running statistics kept as ``nn.Module`` buffers, so they live on the training device and
 are saved with the model's state dicts."""
 
+from typing import NamedTuple
+
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.preprocessing import preprocess_obs
@@ -8,6 +10,45 @@ from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
 from sb3_fasttd3.common.type_aliases import BOX_KEY
+
+
+class Moments(NamedTuple):
+    """Count, mean and (biased) variance per feature of a set of samples."""
+
+    count: th.Tensor  # 0-d, float64 (a float32 count stops growing after 2**24 samples)
+    mean: th.Tensor  # (*shape,), float32
+    var: th.Tensor  # (*shape,), float32
+
+    @classmethod
+    def of(cls, batch: th.Tensor) -> "Moments":
+        """:param batch: Samples, shape ``(batch_size, *shape)``"""
+        batch = batch.float()
+        # (th.full, not th.tensor: no host-to-device copy, which would wait for the GPU at every step)
+        count = th.full((), batch.shape[0], dtype=th.float64, device=batch.device)
+        return cls(count, batch.mean(dim=0), batch.var(dim=0, unbiased=False))
+
+    @classmethod
+    def pooled(cls, counts: th.Tensor, means: th.Tensor, variances: th.Tensor) -> "Moments":
+        """
+        :param counts: The counts of several sets of samples, ``(n_sets,)``, float64
+        :param means: Their means, ``(n_sets, *shape)``, float64
+        :param variances: Their variances, ``(n_sets, *shape)``, float64
+        :return: The moments of all the sets together (the within-set and between-set variances)
+        """
+        weights = (counts / counts.sum()).reshape(-1, *[1] * (means.dim() - 1))
+        mean = (weights * means).sum(0)
+        variance = (weights * (variances + (means - mean).square())).sum(0)
+        return cls(counts.sum(), mean.float(), variance.float())
+
+    def merged(self, other: "Moments") -> "Moments":
+        """:return: The moments of both sets of samples together (Chan et al.'s parallel update)."""
+        total = self.count + other.count
+        # Fraction of the merged sample that the other set represents (1 when this one is empty)
+        weight = (other.count / total).float()
+        delta = other.mean - self.mean
+        mean = self.mean + weight * delta
+        var = th.lerp(self.var, other.var, weight) + weight * (1.0 - weight) * delta.square()
+        return Moments(total, mean, var)
 
 
 class RunningNormalizer(nn.Module):
@@ -39,17 +80,15 @@ class RunningNormalizer(nn.Module):
 
         :param batch: Samples, shape ``(batch_size, *shape)``
         """
-        batch = batch.float()
-        batch_count = batch.shape[0]
-        batch_mean = batch.mean(dim=0)
-        batch_var = batch.var(dim=0, unbiased=False)
-        total = self.count + batch_count
-        # Fraction of the merged sample that the new batch represents (1 for the first batch)
-        weight = (batch_count / total).float()
-        delta = batch_mean - self.mean
-        self.mean.add_(weight * delta)
-        self.var.lerp_(batch_var, weight).add_(weight * (1.0 - weight) * delta.square())
-        self.count.copy_(total)
+        self.merge(Moments.of(batch))
+
+    @th.no_grad()
+    def merge(self, moments: "Moments") -> None:
+        """Merge the moments of a batch (possibly the combined moments of several ranks' batches)."""
+        merged = Moments(self.count, self.mean, self.var).merged(moments)
+        self.mean.copy_(merged.mean)
+        self.var.copy_(merged.var)
+        self.count.copy_(merged.count)
 
     @property
     def std(self) -> th.Tensor:
@@ -90,8 +129,16 @@ class RewardScaler(nn.Module):
         """
         :param returns: Current discounted returns of every env, shape ``(n_envs,)``
         """
-        self.return_stats.update(returns)
-        self.max_abs_seen.copy_(th.maximum(self.max_abs_seen, returns.abs().max()))
+        self.merge(Moments.of(returns), returns.abs().max())
+
+    @th.no_grad()
+    def merge(self, moments: Moments, max_abs_return: th.Tensor) -> None:
+        """
+        :param moments: The moments of the current discounted returns (possibly of several ranks' envs)
+        :param max_abs_return: Their largest magnitude (a 0-d tensor)
+        """
+        self.return_stats.merge(moments)
+        self.max_abs_seen.copy_(th.maximum(self.max_abs_seen, max_abs_return))
 
     def scale(self) -> th.Tensor:
         """:return: The factor rewards are multiplied by (a 0-d tensor)."""
@@ -143,7 +190,19 @@ class ObservationNormalizer(nn.Module):
     @th.no_grad()
     def update(self, obs: PyTorchObs) -> None:
         """Merge a batch of raw observations into the running statistics."""
+        self.merge(self.moments(obs))
+
+    @th.no_grad()
+    def moments(self, obs: PyTorchObs) -> dict[str, Moments]:
+        """:return: The moments of a batch of raw observations, per standardised part (none without normalisation)."""
+        if not self.normalizers:
+            return {}
         obs = preprocess_obs(obs, self.observation_space, normalize_images=False)
         parts = obs if isinstance(obs, dict) else {BOX_KEY: obs}
-        for key, normalizer in self.normalizers.items():
-            normalizer.update(parts[key])
+        return {key: Moments.of(parts[key]) for key in self.normalizers}
+
+    @th.no_grad()
+    def merge(self, moments: dict[str, Moments]) -> None:
+        """Merge the moments of a batch (possibly of several ranks' batches), as given by :meth:`moments`."""
+        for key, part_moments in moments.items():
+            self.normalizers[key].merge(part_moments)

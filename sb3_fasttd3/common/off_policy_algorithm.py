@@ -5,6 +5,7 @@ import io
 import pathlib
 import pickle
 import warnings
+from collections import deque
 from collections.abc import Iterable, Iterator
 from typing import Any, TypeVar
 
@@ -13,6 +14,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import (
@@ -38,6 +40,7 @@ from sb3_fasttd3.common.checkpoints import (
     final_path,
     restore_rng_states,
 )
+from sb3_fasttd3.common.distributed import DataParallel, is_main_process, rank_device
 from sb3_fasttd3.common.distributional import categorical_projection, expectation, pessimistic_distribution
 from sb3_fasttd3.common.env_state import restore_vec_env, snapshot_vec_env
 from sb3_fasttd3.common.health import (
@@ -47,7 +50,7 @@ from sb3_fasttd3.common.health import (
     TrainingHealth,
     non_finite_parameters,
 )
-from sb3_fasttd3.common.normalization import RewardScaler
+from sb3_fasttd3.common.normalization import Moments, RewardScaler
 from sb3_fasttd3.common.policies import FastPolicy
 from sb3_fasttd3.common.rollout import (
     NonFiniteActionsError,
@@ -112,6 +115,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         normalize_reward: bool,
         amp: bool | str,
         compile: bool | str,
+        distributed: bool | str,
         stats_window_size: int,
         policy_kwargs: dict[str, Any] | None,
         tensorboard_log: str | None,
@@ -119,6 +123,10 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         seed: int | None,
         device: th.device | str,
     ):
+        # Only rank 0 of a distributed launch prints; each rank trains on its own GPU
+        if distributed is not False and not is_main_process():
+            verbose = 0
+        device = rank_device(device, distributed)
         try:
             super().__init__(
                 policy,
@@ -159,6 +167,9 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self.normalize_reward = normalize_reward
         self.amp = amp
         self.compile = compile
+        self.distributed = distributed
+        # The ranks training this model together (found by _setup_model); None for a single process
+        self._data_parallel: DataParallel | None = None
         self._fasttd3_checkpoint_format = CHECKPOINT_FORMAT
         self._fasttd3_version = __version__
         self._fasttd3_algorithm = type(self).__name__
@@ -214,6 +225,9 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             self.learning_starts = DEFAULT_WARMUP_STEPS * self.n_envs
 
     def _setup_model(self) -> None:
+        self._data_parallel = DataParallel.detect(self.distributed, self.device)
+        if self._data_parallel is not None and not self._data_parallel.is_main:
+            self.verbose = 0
         self._resolve_per_env_defaults()
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
@@ -244,6 +258,24 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._compile_mode = resolve_compile_mode(self.compile)
         self._cudagraph_steps = self._compile_mode in ("reduce-overhead", "max-autotune") and self.device.type == "cuda"
         self._setup_compiled_functions()
+        if self._data_parallel is not None:
+            # Every rank starts from rank 0's networks and normaliser statistics
+            self._data_parallel.broadcast_([*self.policy.state_dict().values(), *self.reward_scaler.state_dict().values()])
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """
+        SB3's seeding; in a distributed run rank ``r`` uses ``seed + r * n_envs``, so that the ranks' envs
+        (seeded ``seed + i`` by their VecEnv) and exploration noise all differ.
+        """
+        data_parallel = getattr(self, "_data_parallel", None)
+        if seed is not None and data_parallel is not None:
+            seed += data_parallel.rank * self.n_envs
+        super().set_random_seed(seed)
+
+    @property
+    def _is_main_process(self) -> bool:
+        """Whether this process logs and writes files: rank 0 of a distributed run, or a single process."""
+        return self._data_parallel is None or self._data_parallel.is_main
 
     def _create_aliases(self) -> None:
         self.actor = self.policy.actor
@@ -310,6 +342,10 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             )
         if self.action_noise is not None and self.n_envs > 1 and not isinstance(self.action_noise, VectorizedActionNoise):
             self.action_noise = VectorizedActionNoise(self.action_noise, self.n_envs)
+        if not self._is_main_process:
+            # Rank 0 alone logs: the other ranks' logger writes nothing (and creates no TensorBoard folder)
+            self.set_logger(Logger(folder=None, output_formats=[]))
+            progress_bar = False
         # (OffPolicyAlgorithm._setup_learn only adds, to this, the truncation of the last episode in its
         # numpy buffer; the device buffer ends interrupted episodes itself, below)
         total_timesteps, callback = BaseAlgorithm._setup_learn(
@@ -365,10 +401,12 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
 
         callback.on_rollout_start()
         while should_collect_more_steps(train_freq, num_collected_steps, num_collected_episodes):
+            # (Episodes are counted over all ranks in a distributed run, so that every rank decides alike)
+            episodes_before = self._episode_num
             with interrupts_deferred():
                 step = self._rollout_step(env, replay_buffer, action_noise, learning_starts)
                 num_collected_steps += 1
-                num_collected_episodes += int(step.dones.sum())
+                num_collected_episodes += self._episode_num - episodes_before
                 self._rollout_position = (num_collected_steps, num_collected_episodes)
             # SB3's names for callbacks that read the rollout's locals
             new_obs, rewards, dones, infos = step.env_obs, step.env_rewards, step.dones, step.infos
@@ -376,7 +414,6 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             if not callback.on_step():
                 return RolloutReturn(num_collected_steps * env.num_envs, num_collected_episodes, continue_training=False)
             # Dump once when the episode count passes a multiple of log_interval
-            episodes_before = self._episode_num - int(dones.sum())
             if log_interval is not None and self._episode_num // log_interval > episodes_before // log_interval:
                 self.dump_logs()
 
@@ -390,7 +427,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         """One vector step: act, step the envs, store the transitions, and update every per-env and counting state."""
         obs = self._last_obs_tensor
         assert obs is not None
-        self.policy.update_normalizer(obs)
+        self.policy.obs_normalizer.merge(self._merged_over_ranks(self.policy.obs_normalizer.moments(obs)))
         with th.no_grad():
             if self.num_timesteps < learning_starts:
                 scaled_actions = 2.0 * th.rand((env.num_envs, self.policy.action_dim), device=self.device) - 1.0
@@ -411,21 +448,49 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._last_obs, self._last_obs_tensor = step.env_obs, step.last_obs
         ended = step.terminations | step.truncations
         self._on_episodes_end(ended)
+        n_finished = int(step.dones.sum())
         if self.normalize_reward:
             self.discounted_returns = self.gamma * self.discounted_returns + step.rewards
-            self.reward_scaler.update(self.discounted_returns)
+        self._episode_num += self._merge_step_statistics(n_finished)
+        if self.normalize_reward:
             self.discounted_returns = self.discounted_returns * (~ended)
 
         self.num_timesteps += env.num_envs
         self._update_info_buffer(step.infos, step.dones)
         self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-        n_finished = int(step.dones.sum())
-        if n_finished > 0:
-            self._episode_num += n_finished
-            if action_noise is not None:
-                finished = np.flatnonzero(step.dones).tolist()
-                action_noise.reset(**(dict(indices=finished) if env.num_envs > 1 else {}))
+        if n_finished > 0 and action_noise is not None:
+            finished = np.flatnonzero(step.dones).tolist()
+            action_noise.reset(**(dict(indices=finished) if env.num_envs > 1 else {}))
         return step
+
+    def _merged_over_ranks(self, moments: dict[str, Moments]) -> dict[str, Moments]:
+        """:return: The moments of all ranks' batches together (``moments`` itself in a single process)."""
+        if self._data_parallel is None or not moments:
+            return moments
+        return self._data_parallel.merge_moments(moments, th.zeros(0, device=self.device))[0]
+
+    def _merge_step_statistics(self, n_finished: int) -> int:
+        """
+        Merge the current discounted returns into the reward scaler (with ``normalize_reward``), and count
+        the episodes that ended: over all ranks in a distributed run (one all-gather).
+
+        :param n_finished: The number of this process's episodes that ended at this step
+        :return: The number of episodes that ended at this step over all ranks (so that every rank
+            dumps its logs, which gathers the ranks' episode statistics, at the same step)
+        """
+        returns = self.discounted_returns
+        moments = {"returns": Moments.of(returns)} if self.normalize_reward else {}
+        if self._data_parallel is None:
+            if self.normalize_reward:
+                self.reward_scaler.merge(moments["returns"], returns.abs().max())
+            return n_finished
+        max_abs_return = returns.abs().max() if self.normalize_reward else th.zeros((), device=self.device)
+        moments, gathered = self._data_parallel.merge_moments(
+            moments, th.stack([max_abs_return, th.full((), float(n_finished), device=self.device)])
+        )
+        if self.normalize_reward:
+            self.reward_scaler.merge(moments["returns"], gathered[:, 0].max())
+        return int(gathered[:, 1].sum())
 
     # ------------------------------------------------------------------ training
 
@@ -452,6 +517,9 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         """
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if self._data_parallel is not None:
+            # Every rank steps with the gradient of all ranks' batches (the mean of their means)
+            self._data_parallel.average_gradients([p for group in optimizer.param_groups for p in group["params"]])
         optimizer.step()
         sphere_weights = self._sphere_weights.get(optimizer)
         if sphere_weights:
@@ -581,7 +649,21 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         # Training statistics accumulate on the device and are read once per log dump
         for name, value in self._train_stats.pop().items():
             self.logger.record(f"train/{name}", value)
-        super().dump_logs()
+        if self._data_parallel is None:
+            super().dump_logs()
+            return
+        # Episode statistics of all ranks (every rank gets here at the same step: episodes are counted over ranks)
+        own_buffers = self.ep_info_buffer, self.ep_success_buffer
+        gathered = self._data_parallel.all_gather_objects((list(self.ep_info_buffer), list(self.ep_success_buffer)))
+        window = self._stats_window_size * self._data_parallel.world_size
+        self.ep_info_buffer = deque((info for infos, _ in gathered for info in infos), maxlen=window)
+        self.ep_success_buffer = deque((success for _, successes in gathered for success in successes), maxlen=window)
+        self.logger.record("time/ranks", self._data_parallel.world_size)
+        self.logger.record("time/total_timesteps_all_ranks", self.num_timesteps * self._data_parallel.world_size)
+        try:
+            super().dump_logs()
+        finally:
+            self.ep_info_buffer, self.ep_success_buffer = own_buffers
 
     # ------------------------------------------------------------------ saving and loading
 
@@ -604,6 +686,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             "_compile_mode",
             "_cudagraph_steps",
             "_env_stepper",
+            "_data_parallel",
         ]
         excluded += [name for name, value in vars(self).items() if isinstance(value, CompiledFunction)]
         # Tensor-step envs leave device tensors there, which must not be pickled
@@ -626,8 +709,11 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         """
         SB3's ``save``, plus what an exact resume needs (the random generators' states, the envs'
         snapshot where they have one, the position in the current rollout), written to a temporary file
-        renamed into place: a crash or Ctrl-C during a save leaves the previous file intact.
+        renamed into place: a crash or Ctrl-C during a save leaves the previous file intact. In a
+        distributed run only rank 0 writes (the others return at once: the ranks hold the same model).
         """
+        if not self._is_main_process:
+            return
         self._rng_states = capture_rng_states(self.device)
         self._env_snapshot = snapshot_vec_env(self.env)
         # Device tensors from tensor-step envs: kept on the host, as SB3 keeps numpy observations
@@ -642,7 +728,12 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._rng_states = self._env_snapshot = None
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        """SB3's ``save_replay_buffer``, written to a temporary file renamed into place (never half-written)."""
+        """
+        SB3's ``save_replay_buffer``, written to a temporary file renamed into place (never half-written). In a
+        distributed run only rank 0 writes: its own buffer (each rank holds its own envs' transitions).
+        """
+        if not self._is_main_process:
+            return
         if isinstance(path, (str, pathlib.Path)):
             with atomic_file(path, "pkl") as temporary:
                 super().save_replay_buffer(temporary)
@@ -665,7 +756,11 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         for the env's spaces). With ``force_reset=False`` and an env that was snapshotted at save time,
         the envs are put back into their saved state, so that ``learn(n, reset_num_timesteps=False)``
         continues the saved run exactly on CPU; the random generators' states are restored too.
+
+        A loaded model trains data-parallel when it is loaded under a launch of several ranks, whatever the run
+        that saved it (``distributed="auto"``; pass ``distributed=...`` to decide otherwise).
         """
+        kwargs.setdefault("distributed", "auto")
         spaces_of = cls._wrap_env(maybe_make_env(env, 0), 0) if env is not None else None
         check_checkpoint(
             path,

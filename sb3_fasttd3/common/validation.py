@@ -136,6 +136,7 @@ def check_off_policy_arguments(checker: ArgumentChecker, algorithm: type, argume
         checker.choice(name, arguments[name], (True, False))
     checker.choice("amp", arguments["amp"], AMP_CHOICES)
     checker.choice("compile", arguments["compile"], (True, False, *COMPILE_MODES))
+    checker.choice("distributed", arguments["distributed"], (True, False, "auto"))
     checker.number("stats_window_size", arguments["stats_window_size"], 1, integer=True)
     checker.number("verbose", arguments["verbose"], 0, integer=True)
     if arguments["seed"] is not None:

@@ -119,6 +119,7 @@ class FastSAC(FastOffPolicyAlgorithm):
         normalize_reward: bool = False,
         amp: bool | str = "auto",
         compile: bool | str = False,
+        distributed: bool | str = "auto",
         stats_window_size: int = 100,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,

@@ -81,6 +81,11 @@ class FastTD3(FastOffPolicyAlgorithm):
     :param compile: ``torch.compile`` the losses and the rollout policy: ``False``, ``True``
         (mode ``"default"``) or a mode (``"reduce-overhead"`` uses CUDA graphs on GPUs). If compiling
         a function fails, training warns once and runs it eagerly
+    :param distributed: Data-parallel training over the ranks of a ``torch.distributed`` launch
+        (``torchrun``): ``"auto"`` trains data-parallel when there are several ranks (initialising the
+        process group from torchrun's environment if the script did not), ``True`` requires several
+        ranks, ``False`` trains each process on its own. ``n_envs``, ``batch_size`` and
+        ``buffer_size`` are per rank; see the README's "Scaling out"
     :param stats_window_size: Window size for the rollout logging (episodes)
     :param policy_kwargs: Additional arguments for the policy (``net_arch``, ``activation_fn``,
         ``optimizer_class``, ``optimizer_kwargs``...), plus ``learning_rate_end`` (cosine schedule)
@@ -132,6 +137,7 @@ class FastTD3(FastOffPolicyAlgorithm):
         normalize_reward: bool = False,
         amp: bool | str = "auto",
         compile: bool | str = False,
+        distributed: bool | str = "auto",
         stats_window_size: int = 100,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,

@@ -9,14 +9,22 @@ Batched backends are reached through env-id prefixes: ``--env envpool/T1Joystick
 or ``--env playground/CheetahRun`` make the zoo create one batched VecEnv of ``n_envs`` envs
 (``env_kwargs`` go to :func:`~sb3_fasttd3.envs.envpool.make_envpool_env` or
 :func:`~sb3_fasttd3.envs.playground.make_playground_env`) instead of ``n_envs`` gymnasium envs.
+
+Under ``torchrun`` (data-parallel training, see the README's "Scaling out"), the ranks other than 0
+run the zoo's experiment in a temporary folder deleted at exit, without TensorBoard, checkpoints or
+evaluations: the run's folder, logs and model are rank 0's alone.
 """
 
+import atexit
 import inspect
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any, NamedTuple
 
 from sb3_fasttd3 import hyperparams
+from sb3_fasttd3.common.distributed import is_main_process, launch_rank, launched_ranks
 from sb3_fasttd3.envs import make_envpool_env, make_playground_env
 
 #: The ``--algo`` names of the package's algorithms
@@ -165,6 +173,11 @@ def _default_to_shipped_hyperparams(experiment_manager: type) -> None:
         algo = bound.arguments.get("algo")
         if algo in ALGORITHMS and bound.arguments.get("config") is None:
             bound.arguments["config"] = str(hyperparams_file(algo))
+        if algo in ALGORITHMS and launched_ranks() > 1 and not is_main_process():
+            # Rank 0 alone writes the run's folder, TensorBoard logs, checkpoints and evaluations
+            scratch = tempfile.mkdtemp(prefix=f"sb3_fasttd3_rank{launch_rank()}_")
+            atexit.register(shutil.rmtree, scratch, ignore_errors=True)
+            bound.arguments.update(log_folder=scratch, tensorboard_log="", verbose=0, save_freq=-1, eval_freq=-1)
         original_init(*bound.args, **bound.kwargs)
 
     def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False):

@@ -1,0 +1,140 @@
+"""Data-parallel training on torch.distributed (gloo, CPU): two ranks started by the test, each a process
+with torchrun's environment variables, running tests/distributed_check.py."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_fasttd3 import FastSAC, FastTD3
+from tests.distributed_check import SMALL, TRANSITIONS, digest, make_env, model_state
+
+CHECK = Path(__file__).resolve().parent / "distributed_check.py"
+REPOSITORY = CHECK.parent.parent
+ALGORITHMS = {"fasttd3": FastTD3, "fastsac": FastSAC}
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def launch(scenario: str, algo: str, folder: Path, *args: str, timeout: float = 300, collective_timeout: int = 60):
+    """:return: Each rank's (return code, stdout, stderr), with a run of ``distributed_check.py`` per rank."""
+    port = free_port()
+    processes = []
+    for rank in range(2):
+        env = {**os.environ, "RANK": str(rank), "LOCAL_RANK": str(rank), "WORLD_SIZE": "2", "MASTER_ADDR": "127.0.0.1",
+               "MASTER_PORT": str(port), "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPOSITORY),
+               "SB3_FASTTD3_DISTRIBUTED_TIMEOUT": str(collective_timeout)}  # fmt: skip
+        command = [sys.executable, str(CHECK), scenario, algo, str(folder), *args]
+        processes.append(subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    outputs = []
+    for process in processes:
+        try:
+            stdout, stderr = process.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            for other in processes:
+                other.kill()
+            raise
+        outputs.append((process.returncode, stdout, stderr))
+    return outputs
+
+
+def results(outputs) -> list[dict]:
+    for returncode, _, stderr in outputs:
+        assert returncode == 0, stderr[-3000:]
+    found = [json.loads(line[len("RESULT ") :]) for _, stdout, _ in outputs for line in stdout.splitlines()
+             if line.startswith("RESULT ")]  # fmt: skip
+    return sorted(found, key=lambda result: result["rank"])
+
+
+def files_under(folder: Path) -> list[str]:
+    return sorted(str(path.relative_to(folder)) for path in folder.rglob("*") if path.is_file())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["fasttd3", "fastsac"])
+def test_ranks_stay_identical_only_rank_0_writes_and_checkpoints_move_between_runs(tmp_path, algo):
+    algorithm = ALGORITHMS[algo]
+    # A distributed run from scratch
+    first = tmp_path / "first"
+    outputs = launch("train", algo, first)
+    rank_0, rank_1 = results(outputs)
+    assert rank_0["identical_at_start"] and rank_0["identical"] and rank_1["identical"]
+    assert rank_0["digest"] == rank_1["digest"]
+    # Per-rank counts; the normaliser has seen both ranks' observations, every rank the episodes of both
+    assert rank_0["num_timesteps"] == rank_1["num_timesteps"] == TRANSITIONS
+    assert rank_0["obs_normalizer_count"] == 2 * TRANSITIONS
+    assert rank_0["episodes"] == rank_1["episodes"] == rank_0["own_episodes"] + rank_1["own_episodes"]
+    assert rank_1["own_episodes"] > rank_0["own_episodes"] > 0
+    # Rank 0 alone printed and wrote: one model, one buffer, one set of checkpoints, one TensorBoard run
+    assert "Using cpu device" in outputs[0][1] and "total_timesteps_all_ranks | 400" in outputs[0][1]
+    assert "RESULT" in outputs[1][1] and "Using" not in outputs[1][1] and "time/" not in outputs[1][1]
+    written = files_under(first)
+    checkpoints = [name for name in written if name.startswith("checkpoints/")]
+    events = [name for name in written if name.startswith("tb/")]
+    assert sorted(set(written) - set(checkpoints) - set(events)) == ["buffer.pkl", "model.zip"]
+    assert len(checkpoints) == TRANSITIONS // (60 * 2) and all("rank" not in name for name in checkpoints)
+    assert len(events) == 1 and events[0].startswith(f"tb/{algorithm.__name__}_1/")
+
+    # The distributed checkpoint in a single process: the ranks' model, exactly
+    loaded = algorithm.load(first / "model.zip", make_env())
+    assert loaded._data_parallel is None
+    assert digest(model_state(loaded)) == rank_0["digest"]
+    # ... which trains on its own and saves a single-process checkpoint
+    loaded.learn(80, reset_num_timesteps=False)
+    loaded.save(tmp_path / "single.zip")
+
+    # A single-process checkpoint continued by two ranks
+    second = tmp_path / "second"
+    rank_0, rank_1 = results(launch("train", algo, second, str(tmp_path / "single.zip")))
+    assert rank_0["identical_at_start"] and rank_0["identical"] and rank_1["digest"] == rank_0["digest"]
+    assert rank_0["num_timesteps"] == TRANSITIONS + 80 + TRANSITIONS
+    assert files_under(second) == sorted(["buffer.pkl", "model.zip", *[f"checkpoints/{name}" for name in
+                                          os.listdir(second / "checkpoints")]])  # fmt: skip
+
+
+@pytest.mark.slow
+def test_averaged_gradient_is_the_gradient_of_the_concatenated_batch(tmp_path):
+    rank_0, rank_1 = results(launch("gradient", "fasttd3", tmp_path))
+    assert rank_0["batch"] == 2 * SMALL["batch_size"]
+    # Each rank's own gradient is not the concatenated batch's; the average is, to float32 rounding
+    assert rank_0["own_relative_error"] > 1e-3 and rank_1["own_relative_error"] > 1e-3
+    assert rank_0["relative_error"] < 1e-5 and rank_1["relative_error"] < 1e-5
+
+
+@pytest.mark.slow
+def test_a_killed_rank_makes_the_other_fail_clearly_instead_of_hanging(tmp_path):
+    start = time.monotonic()
+    (code_0, _, stderr_0), (code_1, _, _) = launch("kill", "fasttd3", tmp_path, timeout=240, collective_timeout=60)
+    elapsed = time.monotonic() - start
+    assert code_1 == -9  # SIGKILL
+    assert code_0 != 0 and "DistributedError" in stderr_0, stderr_0[-3000:]
+    assert "Another rank probably stopped" in stderr_0
+    assert elapsed < 120
+
+
+def test_a_single_process_ignores_distributed_auto_and_refuses_distributed_true():
+    env = make_vec_env("Pendulum-v1", n_envs=2)
+    assert FastTD3("MlpPolicy", env, **SMALL)._data_parallel is None
+    with pytest.raises(ValueError, match="distributed=True needs several ranks: launch with torchrun"):
+        FastTD3("MlpPolicy", env, distributed=True, **SMALL)
+
+
+def test_a_partial_torchrun_environment_is_refused_with_what_is_missing(monkeypatch):
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "0")
+    monkeypatch.delenv("MASTER_ADDR", raising=False)
+    monkeypatch.delenv("MASTER_PORT", raising=False)
+    with pytest.raises(ValueError, match="MASTER_ADDR, MASTER_PORT are not set: launch with torchrun"):
+        FastTD3("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=2), **SMALL)
+    assert not th.distributed.is_initialized()
