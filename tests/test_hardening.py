@@ -185,7 +185,15 @@ class InterruptingEnv(gym.Wrapper):
         return self.env.step(action)
 
 
-def test_ctrl_c_during_learn_leaves_a_consistent_model_that_saves_and_resumes(tmp_path):
+@pytest.fixture
+def python_sigint_handler():
+    """Python's own SIGINT handler, which a process started in the background of a shell lacks (SIGINT ignored)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_during_learn_leaves_a_consistent_model_that_saves_and_resumes(tmp_path, python_sigint_handler):
     env = make_vec_env("Pendulum-v1", n_envs=2, seed=0, wrapper_class=InterruptingEnv, wrapper_kwargs=dict(at=37))
     model = FastTD3("MlpPolicy", env, seed=0, learning_starts=20, **SMALL)
     with pytest.raises(KeyboardInterrupt):
@@ -200,7 +208,7 @@ def test_ctrl_c_during_learn_leaves_a_consistent_model_that_saves_and_resumes(tm
     assert loaded.num_timesteps == 2 * 37 + 40
 
 
-def test_ctrl_c_during_a_gradient_step_waits_for_its_end(monkeypatch):
+def test_ctrl_c_during_a_gradient_step_waits_for_its_end(monkeypatch, python_sigint_handler):
     model = FastTD3("MlpPolicy", pendulum(), seed=0, learning_starts=0, **SMALL)
     model.learn(20)
     real_step = model.critic.optimizer.step
