@@ -107,7 +107,10 @@ def test_zoo_optimize_runs_two_trials(tmp_path, algo):
 
 @pytest.mark.slow
 def test_two_optimize_workers_share_one_sqlite_study(tmp_path):
-    # Two -optimize processes started together on one storage (other seeds: other sampled settings)
+    # The study (and the storage's tables) made once first, as the README says: two processes creating an SQLite
+    # schema at the same instant collide ("table ... already exists"); then two -optimize workers started together
+    # (other seeds: other sampled settings)
+    optuna.create_study(storage=f"sqlite:///{tmp_path / 'study.db'}", study_name="pendulum", direction="maximize")
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPOSITORY)}
     workers = []
     for seed in (1, 2):
