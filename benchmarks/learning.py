@@ -31,6 +31,7 @@ from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -46,10 +47,13 @@ COLUMNS = ["wall_clock_s", "transitions", "gradient_steps", "eval_return_mean", 
 class WallClockEvaluation(BaseCallback):
     """Evaluate every ``every`` seconds of training time and stop after ``budget`` seconds."""
 
-    def __init__(self, eval_env: VecEnv, budget: float, every: float, n_episodes: int, csv_path: Path):
+    def __init__(
+        self, eval_env: VecEnv, budget: float, every: float, n_episodes: int, csv_path: Path, dump_logs: bool = False
+    ):
         super().__init__()
         self.eval_env, self.budget, self.every, self.n_episodes = eval_env, budget, every, n_episodes
         self.csv_path = csv_path
+        self.dump_logs = dump_logs
         self.rows: list[dict] = []
         self.eval_seconds = 0.0
 
@@ -69,6 +73,10 @@ class WallClockEvaluation(BaseCallback):
         }
         self.rows.append(row)
         print(json.dumps(row), flush=True)
+        if self.dump_logs:
+            # The training statistics (train/...) since the last evaluation, on the same clock
+            self.model.logger.record("time/training_seconds", row["wall_clock_s"])
+            self.model.dump_logs()
         with open(self.csv_path, "w", newline="") as file:
             writer = csv.DictWriter(file, COLUMNS)
             writer.writeheader()
@@ -125,6 +133,12 @@ def main() -> None:
     )
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override hyperparameters")
     parser.add_argument(
+        "--log-dir",
+        type=Path,
+        default=None,
+        help="write SB3's logs (train/ diagnostics at every evaluation) as progress.csv and TensorBoard events here",
+    )
+    parser.add_argument(
         "--out", type=Path, default=None, help="CSV path (default: benchmarks/results/<env>/<algo>_seed<seed>.csv)"
     )
     args = parser.parse_args()
@@ -168,8 +182,13 @@ def main() -> None:
     }
     if is_main_process():
         out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))
-    callback = WallClockEvaluation(eval_env, args.budget_seconds, args.eval_every, args.eval_episodes, out)
-    model.learn(timesteps, callback=callback)
+    if args.log_dir is not None and launched_ranks() == 1:
+        model.set_logger(configure(str(args.log_dir), ["csv", "tensorboard"]))
+    callback = WallClockEvaluation(
+        eval_env, args.budget_seconds, args.eval_every, args.eval_episodes, out, dump_logs=args.log_dir is not None
+    )
+    # With --log-dir, logs are written at the evaluations only (SB3's log_interval would take the episode means away)
+    model.learn(timesteps, callback=callback, **(dict(log_interval=None) if args.log_dir is not None else {}))
     if is_main_process():
         metadata["final"] = callback.rows[-1]
         out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))

@@ -1,21 +1,44 @@
-"""Plots and threshold tables from the CSVs written by ``learning.py``.
+"""Plots and tables across seeds from the CSVs written by ``learning.py``.
 
 For every task folder in ``benchmarks/results/`` this writes ``<task>_wallclock.png`` and
-``<task>_transitions.png`` (evaluation return against training wall-clock and against
-transitions; mean over seeds with the min-max band) and prints a markdown table of the training
-wall-clock each algorithm needed to reach the task's return thresholds (per seed, the mean, and from
-3 seeds the median). With ``--at``, it also prints each algorithm's return at those training wall-clocks
-across seeds: the interquartile mean (IQM, with a 95% bootstrap interval over seeds), the median and the
-worst seed. ``--lanes`` keeps some algorithms only and ``--name`` gives their plots a name of their own.
+``<task>_transitions.png`` (evaluation return against training wall-clock and against transitions; mean over
+seeds with the min-max band) and ``<task>_profile.png`` (rliable's performance profile: the fraction of seeds
+whose return is above each value, with its 95% stratified bootstrap band, one curve per algorithm, of the
+return at the largest ``--at`` point or else of the final return), and prints markdown tables:
+
+- per seed, the training wall-clock each algorithm needed to reach the task's return thresholds (or
+  ``--threshold``), the best and final returns and the transitions;
+- across seeds, the time to each threshold: the interquartile mean (IQM) with its 95% stratified bootstrap
+  interval, the median, the worst seed and how many seeds reached it;
+- with ``--at``, the return at those training wall-clocks across seeds: IQM [95% CI], median, worst seed.
+
+The IQM and its intervals are rliable's (``aggregate_iqm``, ``get_interval_estimates``: a score matrix of
+(seeds, 1 task), resampled over seeds, percentile intervals, ``--reps`` resamples, the resampling generator
+seeded so that the tables are reproducible). Conventions:
+
+- A run's return at ``t`` is its last evaluation at or before ``t`` (evaluations land up to a second late);
+  a run whose training ended before ``t`` is left out at ``t`` and the table says how many were.
+- A seed that never reached a threshold is censored at its budget and counts as +inf. The IQM is then
+  finite only while at most a quarter of the seeds are unreached (they are the ones cut from the top);
+  otherwise it, like a median or bound that lands on an unreached seed, is written ``> B``: not reached,
+  B the longest any unreached seed of the lane trained.
+
+``--lanes`` keeps some algorithms only, ``--seeds`` some seeds only, ``--name`` gives the plots of a
+selection a name of their own (``<task>_<name>_profile.png``), and ``--markdown FILE`` writes the tables to
+``FILE`` as well (to paste into a README).
 
     python benchmarks/plot.py
     python benchmarks/plot.py --results benchmarks/results --tasks HalfCheetah-v5
     python benchmarks/plot.py --tasks HalfCheetah-v5 --lanes fastsac fasttd3-paired --name fastsac --at 600
+    python benchmarks/plot.py --tasks HalfCheetah-v5 --lanes fasttd3 --at 120 240 480 600 --threshold 5000 \\
+        --markdown /tmp/hc_report.md
 """
 
 import argparse
+import contextlib
 import csv
 from collections import defaultdict
+from collections.abc import Iterator
 from pathlib import Path
 
 import matplotlib
@@ -23,6 +46,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from rliable import library, metrics, plot_utils
 
 THRESHOLDS = {
     "HalfCheetah-v5": [3000, 5000, 8000],
@@ -40,80 +64,130 @@ LABELS = {
     "fasttd3-paired": "FastTD3, beside FastSAC (same load)",
     "fasttd3-simbav2": "FastTD3 + SimbaV2 (CPU widths)",
     "fasttd3-2ranks": "FastTD3, 2 data-parallel ranks (torchrun)",
+    "fasttd3-fp32": "FastTD3, without learning_starts=10000 (before; fp32 machine)",
+    "fasttd3-init0": "FastTD3, critics start at 0 (fp32 machine)",
+    "fasttd3-ls10k": "FastTD3, learning_starts=10000 (the entry now; fp32 machine)",
     "fastsac": "FastSAC",
     "td3": "SB3 TD3",
     "sac": "SB3 SAC",
     "tqc": "sb3-contrib TQC",
 }
+BOOTSTRAP_SEED = 0
+BOOTSTRAP_REPS = 5000
+PROFILE_REPS = 2000  # rliable's default for profiles
+LATE = 1.0  # seconds an evaluation may land after the wall-clock it was due at
+# The IQM of resamples holding kept +inf values, capped so that the bootstrap percentiles stay defined (numpy's
+# interpolation between two infinities is nan); mapped back to +inf afterwards
+CAP = np.finfo(np.float64).max
+
+Run = dict[str, np.ndarray]
 
 
-def read_runs(task_folder: Path) -> dict[str, list[dict[str, np.ndarray]]]:
-    """:return: For each algorithm, one dict of columns per seed."""
+def read_runs(task_folder: Path, seeds: list[int] | None = None) -> dict[str, list[Run]]:
+    """
+    :param seeds: keep these seeds only (all by default)
+    :return: For each algorithm, one dict of columns per seed, in seed order; ``"seed"`` holds the seed (0-d).
+    """
     runs = defaultdict(list)
-    for path in sorted(task_folder.glob("*_seed*.csv")):
-        algo = path.stem.rsplit("_seed", 1)[0]
+    for path in task_folder.glob("*_seed*.csv"):
+        algo, seed = path.stem.rsplit("_seed", 1)
+        if not seed.isdigit() or (seeds is not None and int(seed) not in seeds):
+            continue
         with open(path) as file:
             rows = list(csv.DictReader(file))
         if rows:
-            runs[algo].append({key: np.array([float(row[key]) for row in rows]) for key in rows[0]})
-    return runs
+            run = {key: np.array([float(row[key]) for row in rows]) for key in rows[0]}
+            run["seed"] = np.array(int(seed))
+            runs[algo].append(run)
+    for seeds_of_algo in runs.values():
+        seeds_of_algo.sort(key=lambda run: int(run["seed"]))  # seed10 after seed9, not after seed1
+    return dict(sorted(runs.items()))
 
 
-def first_time_reaching(run: dict[str, np.ndarray], threshold: float, x: str = "wall_clock_s") -> float | None:
+def first_time_reaching(run: Run, threshold: float, x: str = "wall_clock_s") -> float | None:
     """Training wall-clock (or transitions) at the first evaluation whose mean return reaches ``threshold``."""
     reached = np.flatnonzero(run["eval_return_mean"] >= threshold)
     return float(run[x][reached[0]]) if len(reached) else None
 
 
-def return_at(run: dict[str, np.ndarray], seconds: float) -> float:
+def time_to_threshold(run: Run, threshold: float) -> float:
+    """:return: The training wall-clock of the first evaluation reaching ``threshold``; +inf if none did (censored)."""
+    seconds = first_time_reaching(run, threshold)
+    return np.inf if seconds is None else seconds
+
+
+def trained_for(run: Run, seconds: float) -> bool:
+    """Whether the run's training lasted ``seconds`` (its last evaluation is at the end of its budget)."""
+    return bool(run["wall_clock_s"][-1] >= seconds - LATE)
+
+
+def return_at(run: Run, seconds: float) -> float:
     """The last evaluation at or before ``seconds`` of training wall-clock (the run's return at that budget)."""
-    done = np.flatnonzero(run["wall_clock_s"] <= seconds + 1.0)  # evaluations land a fraction of a second late
+    done = np.flatnonzero(run["wall_clock_s"] <= seconds + LATE)
     if not len(done):
         raise ValueError(f"the run has no evaluation by {seconds} s")
     return float(run["eval_return_mean"][done[-1]])
 
 
-def interquartile_mean(values: np.ndarray) -> float:
-    """Mean of the middle half: a quarter of the values (rounded down) cut at each end, as ``scipy.stats.trim_mean``."""
-    values = np.sort(np.asarray(values, dtype=np.float64))
-    cut = int(0.25 * len(values))
-    return float(values[cut : len(values) - cut].mean())
+def returns_at(seeds: list[Run], seconds: float) -> np.ndarray:
+    """:return: The return at ``seconds`` of each run that trained that long; the runs that ended earlier are left out."""
+    return np.array([return_at(run, seconds) for run in seeds if trained_for(run, seconds)], dtype=np.float64)
 
 
-def bootstrap_interval(
-    values: np.ndarray, statistic=interquartile_mean, draws: int = 5000, seed: int = 0
-) -> tuple[float, float]:
-    """95% percentile bootstrap interval of ``statistic`` over seeds resampled with replacement."""
+@contextlib.contextmanager
+def seeded_global_rng(seed: int) -> Iterator[None]:
+    """
+    Seed numpy's global generator for the block, then restore its state. rliable's ``StratifiedBootstrap``
+    draws its resamples with ``np.random.choice`` (the global generator: its ``random_state`` argument never
+    reaches them), so this is what makes its intervals reproducible.
+    """
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
+def _capped_iqm(scores: np.ndarray) -> np.ndarray:
+    return np.array([min(metrics.aggregate_iqm(scores), CAP)])
+
+
+def iqm_interval(values: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = BOOTSTRAP_SEED) -> tuple[float, float, float]:
+    """
+    The interquartile mean over seeds and its 95% stratified bootstrap interval (rliable, percentile method).
+
+    :param values: one value per seed; +inf for a censored one (a threshold not reached)
+    :param reps: bootstrap resamples
+    :param seed: seed of the resampling generator
+    :return: IQM, lower bound, upper bound; +inf where unreached seeds make them so
+    """
     values = np.asarray(values, dtype=np.float64)
-    rng = np.random.default_rng(seed)
-    samples = [statistic(values[rng.integers(len(values), size=len(values))]) for _ in range(draws)]
-    low, high = np.percentile(samples, [2.5, 97.5])
-    return float(low), float(high)
+    if values.ndim != 1 or not len(values):
+        raise ValueError(f"expected one value per seed, got shape {values.shape}")
+    if np.isnan(values).any() or np.isneginf(values).any():
+        raise ValueError("the values must be numbers or +inf")
+    if len(values) == 1:
+        # Every resample of a single seed is that seed: rliable's interval is the value itself
+        return (float(values[0]),) * 3
+    with seeded_global_rng(seed):
+        # A score matrix of (runs, tasks): the seeds of one task
+        points, intervals = library.get_interval_estimates(
+            {"": values[:, None]}, _capped_iqm, reps=reps, confidence_interval_size=0.95
+        )
+    estimates = np.array([points[""][0], intervals[""][0, 0], intervals[""][1, 0]])
+    if np.isinf(values).any():
+        # An IQM of finite values is at most their maximum (give or take rounding): anything far above it took in
+        # a capped +inf, or is a percentile interpolated toward one
+        finite = values[np.isfinite(values)]
+        if not len(finite):
+            return np.inf, np.inf, np.inf
+        largest = finite.max()
+        estimates[estimates > largest + 1e-6 * max(1.0, abs(largest))] = np.inf
+    return float(estimates[0]), float(estimates[1]), float(estimates[2])
 
 
-def budget_table(task: str, runs: dict[str, list[dict[str, np.ndarray]]], seconds: float) -> str:
-    """Per algorithm, the return at ``seconds`` of training across seeds: IQM [95% CI], median, worst seed, per seed."""
-    header = [f"{task} at {seconds:.0f} s", "seeds", "IQM [95% CI]", "median", "worst seed", "per seed"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for algo, seeds in sorted(runs.items()):
-        finished = [run for run in seeds if run["wall_clock_s"][-1] >= seconds - 1.0]
-        if not finished:
-            continue
-        returns = np.array([return_at(run, seconds) for run in finished])
-        low, high = bootstrap_interval(returns)
-        cells = [
-            LABELS.get(algo, algo),
-            str(len(returns)),
-            f"{format_return(interquartile_mean(returns))} [{format_return(low)}, {format_return(high)}]",
-            format_return(float(np.median(returns))),
-            format_return(float(returns.min())),
-            "; ".join(format_return(value) for value in returns),
-        ]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def plot_task(task: str, runs: dict[str, list[dict[str, np.ndarray]]], out_folder: Path, name: str = "") -> None:
+def plot_task(task: str, runs: dict[str, list[Run]], out_folder: Path, name: str = "") -> None:
     for x, label in (("wall_clock_s", "training wall-clock (s)"), ("transitions", "transitions")):
         figure, axes = plt.subplots(figsize=(7, 4.5))
         for algo, seeds in sorted(runs.items()):
@@ -134,17 +208,164 @@ def plot_task(task: str, runs: dict[str, list[dict[str, np.ndarray]]], out_folde
         plt.close(figure)
 
 
+def _fraction_above(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    # rliable's score distribution (fraction of runs with a score above each tau), vectorised over the taus:
+    # its own np.vectorize loop costs about 50x more per resample
+    return np.mean(scores.reshape(-1, 1) > np.asarray(taus), axis=0)
+
+
+def plot_profile(
+    task: str,
+    runs: dict[str, list[Run]],
+    out_folder: Path,
+    name: str = "",
+    seconds: float | None = None,
+    reps: int = PROFILE_REPS,
+) -> Path | None:
+    """
+    Performance profiles across seeds (rliable): per algorithm, the fraction of seeds whose return is above
+    each value, with its 95% stratified bootstrap band.
+
+    :param seconds: profile the return at this training wall-clock (runs that ended earlier left out); the final
+        return if None
+    :return: The PNG written, or None if no run has a return to profile.
+    """
+    scores = {}
+    for algo, seeds in sorted(runs.items()):
+        final = np.array([run["eval_return_mean"][-1] for run in seeds])
+        values = final if seconds is None else returns_at(seeds, seconds)
+        if len(values):
+            seed_count = f"{len(values)} seed" + ("s" if len(values) > 1 else "")
+            scores[f"{LABELS.get(algo, algo)} ({seed_count})"] = values[:, None]
+    if not scores:
+        return None
+    every_score = np.concatenate(list(scores.values()))
+    margin = 0.05 * float(every_score.max() - every_score.min()) or 1.0
+    taus = np.linspace(every_score.min() - margin, every_score.max() + margin, 201)
+    profiles, bands = {}, {}
+    for key, values in scores.items():
+        # One seeded bootstrap per algorithm: its band does not depend on which other lanes are plotted
+        with seeded_global_rng(BOOTSTRAP_SEED):
+            profile, band = library.create_performance_profile(
+                {key: values}, taus, custom_profile_func=_fraction_above, reps=reps
+            )
+        profiles.update(profile)
+        bands.update(band)
+    figure, axes = plt.subplots(figsize=(7, 4.5))
+    what = "final return" if seconds is None else f"return at {seconds:.0f} s of training"
+    plot_utils.plot_performance_profiles(
+        profiles,
+        taus,
+        performance_profile_cis=bands,
+        ax=axes,
+        xlabel=f"{what} ($\\tau$)",
+        ylabel="fraction of seeds with return $> \\tau$",
+        labelsize="medium",
+        ticklabelsize="medium",
+        legend=True,
+        legendsize="small",
+    )
+    axes.set_title(f"{task}: performance profile across seeds (95% stratified bootstrap)", fontsize="medium")
+    figure.tight_layout()
+    path = out_folder / f"{task}{'_' + name if name else ''}_profile.png"
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
 def format_return(value: float) -> str:
     return f"{value:.0f}" if abs(value) >= 100 else f"{value:.2f}"
 
 
-def threshold_table(task: str, runs: dict[str, list[dict[str, np.ndarray]]]) -> str:
+def format_time(seconds: float, budget: float) -> str:
+    """A time to a threshold; ``> budget`` where it is not reached."""
+    return f"> {budget:.0f}" if np.isinf(seconds) else f"{seconds:.0f}"
+
+
+def seeds_cell(seeds: list[Run]) -> str:
+    """How many seeds, and which where they are known: ``3 (0, 1, 2)``."""
+    if all("seed" in run for run in seeds):
+        return f"{len(seeds)} ({', '.join(str(int(run['seed'])) for run in seeds)})"
+    return str(len(seeds))
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(cells) + " |" for cells in rows])
+
+
+def returns_table(task: str, runs: dict[str, list[Run]], points: list[float], reps: int = BOOTSTRAP_REPS) -> str:
+    """
+    One row per algorithm: the seeds, then at each training wall-clock in ``points`` the IQM of the return
+    across seeds with its 95% stratified bootstrap interval, the median and the worst seed, and last the
+    return of each seed at the last point. Runs that ended before a point are left out there, and counted.
+    """
+    header = [task, "seeds"]
+    for seconds in points:
+        header += [f"return at {seconds:.0f} s: IQM [95% CI]", "median", "worst seed"]
+    header.append(f"per seed at {points[-1]:.0f} s")
+    rows = []
+    for algo, seeds in sorted(runs.items()):
+        cells = [LABELS.get(algo, algo), seeds_cell(seeds)]
+        for seconds in points:
+            returns = returns_at(seeds, seconds)
+            left_out = len(seeds) - len(returns)
+            if not len(returns):
+                cells += [f"no run trained {seconds:.0f} s", "", ""]
+                continue
+            iqm, low, high = iqm_interval(returns, reps)
+            interval = f"{format_return(iqm)} [{format_return(low)}, {format_return(high)}]"
+            if left_out:
+                interval += f" ({len(returns)} of {len(seeds)} seeds: {left_out} ended before {seconds:.0f} s)"
+            cells += [interval, format_return(float(np.median(returns))), format_return(float(returns.min()))]
+        last = points[-1]
+        cells.append(
+            "; ".join(
+                format_return(return_at(run, last)) if trained_for(run, last) else f"ended at {run['wall_clock_s'][-1]:.0f} s"
+                for run in seeds
+            )
+        )
+        rows.append(cells)
+    return markdown_table(header, rows)
+
+
+def time_table(task: str, runs: dict[str, list[Run]], thresholds: list[float], reps: int = BOOTSTRAP_REPS) -> str:
+    """
+    One row per algorithm and threshold: how many seeds reached it, and the training wall-clock to it across
+    seeds (unreached seeds counted as +inf): IQM [95% CI], median and worst (slowest) seed; ``> B`` where
+    unreached seeds make a figure infinite, B the longest any unreached seed trained (the censoring time).
+    """
+    header = [task, "threshold", "reached", "time to it (s): IQM [95% CI]", "median", "worst seed"]
+    rows = []
+    for algo, seeds in sorted(runs.items()):
+        for threshold in thresholds:
+            times = np.array([time_to_threshold(run, threshold) for run in seeds])
+            budget = max(
+                (float(run["wall_clock_s"][-1]) for run in seeds if first_time_reaching(run, threshold) is None), default=0
+            )
+            iqm, low, high = iqm_interval(times, reps)
+            rows.append(
+                [
+                    LABELS.get(algo, algo),
+                    f"{threshold:g}",
+                    f"{int(np.isfinite(times).sum())}/{len(times)}",
+                    f"{format_time(iqm, budget)} [{format_time(low, budget)}, {format_time(high, budget)}]",
+                    format_time(float(np.median(times)), budget),
+                    format_time(float(times.max()), budget),
+                ]
+            )
+    return markdown_table(header, rows)
+
+
+def threshold_table(task: str, runs: dict[str, list[Run]], thresholds: list[float] | None = None) -> str:
     """
     Per algorithm: the wall-clock to each threshold (per seed, their mean or how many reached it, and
     from 3 seeds the median), the best and final evaluations and the transitions (per seed).
+
+    :param thresholds: the task's ``THRESHOLDS`` by default
     """
-    thresholds = THRESHOLDS.get(task, [])
-    header = [task, "seeds", *(f"time to {t} (s)" for t in thresholds), "best return (at s)", "final return", "transitions"]
+    thresholds = THRESHOLDS.get(task, []) if thresholds is None else thresholds
+    header = [task, "seeds", *(f"time to {t:g} (s)" for t in thresholds), "best return (at s)", "final return", "transitions"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for algo, seeds in sorted(runs.items()):
         cells = [LABELS.get(algo, algo), str(len(seeds))]
@@ -170,27 +391,58 @@ def threshold_table(task: str, runs: dict[str, list[dict[str, np.ndarray]]]) -> 
     return "\n".join(lines)
 
 
+def report(
+    task: str,
+    runs: dict[str, list[Run]],
+    points: list[float],
+    thresholds: list[float] | None = None,
+    reps: int = BOOTSTRAP_REPS,
+) -> str:
+    """All the tables of a task, in markdown, with the note on how the intervals were computed."""
+    thresholds = THRESHOLDS.get(task, []) if thresholds is None else thresholds
+    sections = [f"## {task}", threshold_table(task, runs, thresholds)]
+    if thresholds:
+        sections.append(time_table(task, runs, thresholds, reps))
+    if points:
+        sections.append(returns_table(task, runs, points, reps))
+    sections.append(
+        f"IQM: interquartile mean over seeds; 95% CI: rliable's stratified bootstrap over seeds ({reps} resamples, "
+        f"seed {BOOTSTRAP_SEED}, percentile). A seed that did not reach a threshold counts as +inf; `> B`: not "
+        "reached, B the longest an unreached seed trained (s); an IQM is so when more than a quarter of the seeds "
+        "did not reach it."
+    )
+    return "\n\n".join(sections)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--tasks", nargs="*", default=None)
     parser.add_argument("--lanes", nargs="*", default=None, help="algorithms (CSV name prefixes) to keep")
+    parser.add_argument("--seeds", nargs="*", type=int, default=None, help="seeds to keep (all by default)")
     parser.add_argument("--name", default="", help="a name for the plots of these lanes: <task>_<name>_wallclock.png")
-    parser.add_argument("--at", nargs="*", type=float, default=[], help="training wall-clocks (s) for the IQM table")
+    parser.add_argument("--at", nargs="*", type=float, default=[], help="training wall-clocks (s) for the return table")
+    parser.add_argument(
+        "--threshold", nargs="*", type=float, default=None, help="returns for the time tables (default: the task's)"
+    )
+    parser.add_argument("--reps", type=int, default=BOOTSTRAP_REPS, help="bootstrap resamples for the intervals")
+    parser.add_argument("--markdown", type=Path, default=None, help="also write the tables to this file")
     args = parser.parse_args()
+    reports = []
     for task_folder in sorted(path for path in args.results.iterdir() if path.is_dir()):
         if args.tasks and task_folder.name not in args.tasks:
             continue
-        runs = read_runs(task_folder)
+        runs = read_runs(task_folder, args.seeds)
         if args.lanes is not None:
             runs = {algo: seeds for algo, seeds in runs.items() if algo in args.lanes}
         if runs:
             plot_task(task_folder.name, runs, task_folder, args.name)
-            print(threshold_table(task_folder.name, runs))
+            plot_profile(task_folder.name, runs, task_folder, args.name, max(args.at) if args.at else None)
+            reports.append(report(task_folder.name, runs, args.at, args.threshold, args.reps))
+            print(reports[-1])
             print()
-            for seconds in args.at:
-                print(budget_table(task_folder.name, runs, seconds))
-                print()
+    if args.markdown is not None:
+        args.markdown.write_text("\n\n".join(reports) + "\n")
 
 
 if __name__ == "__main__":

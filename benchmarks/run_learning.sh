@@ -93,11 +93,36 @@ simbav2_against_mlp() {
     python benchmarks/soak.py --algo fasttd3 --env HalfCheetah-v5 --minutes 30 --threads 1 &
     wait
 }
+# Learning across seeds (issue 20), on the fp32 machine (no bf16 matrix units), two runs side by side, one core each,
+# with the train/ diagnostics in results/<task>/diagnostics/<label>_seed<N>/: the entry as it was (fp32), the critics
+# started at 0 (init0, rejected), and 10000 random transitions before learning (ls10k, now the entry's), paired
+# seed by seed.
+reliability() {
+    lane() {  # label env seed [key=value...]
+        local label=$1 env=$2 seed=$3
+        shift 3
+        python benchmarks/learning.py --algo fasttd3 --env "$env" --seed "$seed" --budget-seconds 600 --eval-every 60 \
+            --threads 1 --out "benchmarks/results/$env/fasttd3-${label}_seed$seed.csv" \
+            --log-dir "benchmarks/results/$env/diagnostics/${label}_seed$seed" ${1:+--set "$@"}
+    }
+    init0='policy_kwargs="dict(net_arch=dict(pi=[256, 256], qf=[256, 256]), critic_initial_value=0.0)"'
+    for seed in 2 0; do lane init0 HalfCheetah-v5 $seed "$init0" learning_starts=null & done
+    wait
+    for seed in 2 0 1 3 4; do
+        lane ls10k HalfCheetah-v5 $seed learning_starts=10000 &
+        lane fp32 HalfCheetah-v5 $seed learning_starts=null &  # the entry before learning_starts: 10000
+        wait
+    done
+    lane ls10k HalfCheetah-v5 5 learning_starts=10000 & lane ls10k Hopper-v5 0 learning_starts=10000 & wait
+    lane ls10k HalfCheetah-v5 6 learning_starts=10000 & lane ls10k Walker2d-v5 0 learning_starts=10000 & wait
+    lane ls10k HalfCheetah-v5 7 learning_starts=10000 & lane ls10k Hopper-v5 1 learning_starts=10000 & wait
+}
 case "${1:-all}" in
     lane1) lane1 ;;
     lane2) lane2 ;;
     fastsac) fastsac_against_fasttd3 ;;
     simbav2) simbav2_against_mlp ;;
+    reliability) reliability ;;
     all) lane1 & lane2 & wait; fastsac_against_fasttd3; simbav2_against_mlp ;;
 esac
 # The tables and plots of benchmarks/README.md: the Learning section's, then each comparison's own

@@ -40,7 +40,7 @@ def test_bf16_and_fp32_losses_agree():
         critic_loss, stats = model._critic_loss(data)
         q_mean = stats["q_mean"]
         critic_loss.backward()
-        actor_loss = model._actor_loss(data)
+        actor_loss, _ = model._actor_loss(data)
         gradient = th.cat([p.grad.flatten() for p in model.critic.parameters()])
         results[use_amp] = (critic_loss.item(), q_mean.item(), actor_loss.item(), gradient)
         assert critic_loss.dtype == th.float32 and actor_loss.dtype == th.float32
@@ -52,7 +52,9 @@ def test_bf16_and_fp32_losses_agree():
 
 
 def test_train_makes_no_host_sync(monkeypatch):
-    model = trained_model(amp=True)
+    # (gradient clipping on: its norm and scaling stay on the device too)
+    model = trained_model(amp=True, max_grad_norm=1.0)
+    model._train_stats.pop()
 
     def forbidden(*args, **kwargs):
         raise AssertionError("host synchronisation in train()")
@@ -62,6 +64,10 @@ def test_train_makes_no_host_sync(monkeypatch):
     model.train(gradient_steps=4, batch_size=model.batch_size)
     monkeypatch.undo()
     assert model._n_updates > 4
+    # ...diagnostics included (read at the log dump)
+    recorded = model._train_stats.means()
+    for name in ("critic_grad_norm", "actor_grad_norm", "actor_tanh_saturation", "q_mean", "target_mass_below_support"):
+        assert name in recorded
 
 
 def test_compile_failure_falls_back_to_eager_with_one_warning_per_function(monkeypatch):
@@ -118,7 +124,7 @@ def test_compiled_training_matches_eager_losses(amp):
     # The target noise RNG differs between inductor and eager; target_policy_noise is tiny (0.001)
     assert compiled_loss.item() == pytest.approx(eager_loss.item(), rel=1e-3 if not amp else 2e-2)
     tolerance = dict(rel=1e-4, abs=1e-4) if not amp else dict(rel=2e-2, abs=1e-2)
-    assert model._actor_loss_fn(data).item() == pytest.approx(model._actor_loss(data).item(), **tolerance)
+    assert model._actor_loss_fn(data)[0].item() == pytest.approx(model._actor_loss(data)[0].item(), **tolerance)
     if amp and fused.kernel_works(th.bfloat16):
         # On CPU the compiled bf16 steps call the fused kernels' operators, forward and backward
         with th.profiler.profile(activities=[th.profiler.ProfilerActivity.CPU]) as profile:

@@ -1,6 +1,6 @@
 """
-The benchmark tools: ``plot.py``'s threshold tables against values worked out by hand, and a
-tiny run of ``update_throughput.py``.
+The benchmark tools: ``plot.py``'s tables (per seed, and across seeds with rliable's IQM and stratified
+bootstrap intervals) against values worked out by hand, and a tiny run of ``update_throughput.py``.
 """
 
 import importlib.util
@@ -73,32 +73,168 @@ def test_threshold_table_median_counts_misses_as_slowest():
     assert table_row(seeds[1:])[2] == "2/4 reached, median not reached (not reached; 180; 120; not reached)"
 
 
+REPS = 400  # bootstrap resamples in these tests: each costs about half a millisecond (scipy's trim_mean)
+
+
+def table_rows(table: str) -> list[list[str]]:
+    return [[cell.strip() for cell in line.strip("|").split("|")] for line in table.splitlines()[2:]]
+
+
 @pytest.mark.parametrize("count", [1, 3, 4, 5, 8, 10])
-def test_interquartile_mean_is_scipys_trimmed_mean(count):
+def test_iqm_is_scipys_trimmed_mean(count):
     stats = pytest.importorskip("scipy.stats")
     values = np.random.default_rng(count).normal(size=count) * 1000
-    assert plot.interquartile_mean(values) == pytest.approx(stats.trim_mean(values, 0.25))
-    # By hand: 8 values cut 2 at each end
-    assert plot.interquartile_mean([100, 1, 2, 3, 4, 5, 6, -100]) == 3.5
+    assert plot.iqm_interval(values, REPS)[0] == pytest.approx(stats.trim_mean(values, 0.25), rel=1e-12)
 
 
-def test_bootstrap_interval_brackets_the_statistic_and_collapses_for_equal_seeds():
-    values = np.array([-94.0, 2595.0, 2050.0, 3000.0, 1200.0])
-    low, high = plot.bootstrap_interval(values)
-    assert values.min() <= low <= plot.interquartile_mean(values) <= high <= values.max()
-    assert plot.bootstrap_interval(np.full(4, 7.0)) == (7.0, 7.0)
+def test_iqm_of_eight_seeds_is_the_mean_of_the_middle_four():
+    # Sorted: -100, 1, 2, 3, 4, 5, 6, 100; two cut at each end leaves 2, 3, 4, 5
+    assert plot.iqm_interval([100, 1, 2, 3, 4, 5, 6, -100], REPS)[0] == 3.5
+    # Five seeds: one cut at each end (a quarter of 5 rounds down to 1)
+    assert plot.iqm_interval([10, -50, 20, 30, 1000], REPS)[0] == 20.0
 
 
-def test_budget_table_reads_each_seed_at_the_budget():
-    # Returns at 120 s: 2500, 100, 1800 (the third seed evaluated at 0, 60, 120, 180); a run that ended at 60 s is left out
+def test_interval_is_the_stratified_percentile_bootstrap_over_seeds():
+    # Re-done by hand: resample the seeds with replacement (numpy's global generator, seeded, is what rliable
+    # draws from), take each resample's IQM, and the 2.5th and 97.5th percentiles of those
+    values = np.array([-94.0, 2595.0, 2050.0, 3000.0, 1200.0, 4100.0, 150.0])
+    iqm, low, high = plot.iqm_interval(values, reps=REPS, seed=3)
+    rng = np.random.RandomState(3)
+    iqms = []
+    for _ in range(REPS):
+        resample = values[rng.choice(len(values), len(values), replace=True)]
+        cut = len(values) // 4
+        iqms.append(np.sort(resample)[cut : len(values) - cut].mean())
+    assert (low, high) == pytest.approx(tuple(np.percentile(iqms, [2.5, 97.5])), rel=1e-12)
+    assert values.min() < low < iqm < high < values.max()
+
+
+def test_interval_is_reproducible_and_leaves_the_global_generator_alone():
+    values = np.random.default_rng(0).normal(size=6) * 100
+    np.random.seed(123)
+    state = np.random.get_state()
+    first = plot.iqm_interval(values, REPS)
+    after = np.random.get_state()
+    assert np.array_equal(after[1], state[1]) and after[2] == state[2]  # restored, as if never drawn from
+    np.random.rand(5)  # the caller's draws do not move the next interval
+    assert plot.iqm_interval(values, REPS) == first
+    assert plot.iqm_interval(values, REPS, seed=1) != first  # another resampling seed, other bounds
+
+
+def test_interval_collapses_when_all_seeds_are_equal():
+    assert plot.iqm_interval(np.full(5, 7.0), REPS) == (7.0, 7.0, 7.0)
+    # 0.1 * 3 / 3 rounds above 0.1: still a finite interval of width (about) zero
+    assert plot.iqm_interval([0.1, 0.1, 0.1], REPS) == pytest.approx((0.1, 0.1, 0.1), rel=1e-12)
+    assert plot.iqm_interval([0.1, 0.1, 0.1, 0.1, np.inf], REPS)[0] == pytest.approx(0.1, rel=1e-12)
+    assert plot.iqm_interval([-3.5], REPS) == (-3.5, -3.5, -3.5)
+    with pytest.raises(ValueError, match="one value per seed"):
+        plot.iqm_interval([], REPS)
+    with pytest.raises(ValueError, match="numbers or \\+inf"):
+        plot.iqm_interval([1.0, np.nan], REPS)
+
+
+def test_interval_with_unreached_seeds():
+    # One of four unreached: cut from the top, the IQM is the mean of 120 and 180; resamples that draw it twice
+    # or more (26% of them) are infinite, so the upper bound is
+    iqm, low, high = plot.iqm_interval([60, 180, np.inf, 120], REPS)
+    assert iqm == 150.0 and 60 <= low < 150 and high == np.inf
+    # Two of four: the middle holds one, the IQM is infinite (not nan)
+    assert plot.iqm_interval([60, np.inf, 120, np.inf], REPS)[0] == np.inf
+    assert plot.iqm_interval([np.inf, np.inf, np.inf], REPS) == (np.inf, np.inf, np.inf)
+
+
+def test_time_to_threshold_per_seed_with_a_censored_seed():
+    assert plot.time_to_threshold(run([0, 1500, 2500, 1800, 3200]), 2000) == 120.0
+    assert plot.time_to_threshold(run([0, 1500, 2000]), 2000) == 120.0  # reaching is >=
+    assert plot.time_to_threshold(run([0, 1999, 1500]), 2000) == np.inf
+
+
+def test_time_table_reports_more_than_a_quarter_unreached_as_not_reached():
+    # Times to 2000: 60, 180 (a run that trained 300 s), 120, and a seed that trained 240 s without reaching it:
+    # "> 240", the censoring time of the unreached seed
+    reached = [run([0, 2000]), run([0, 0, 0, 2100, 2200, 2300]), run([0, 0, 2500])]
+    unreached = run([0, 100, 200, 300, 400])
+    rows = table_rows(plot.time_table("Hopper-v5", {"fasttd3": [*reached, unreached]}, [2000, 3000], REPS))
+    label, threshold, count, interval, median, worst = rows[0]
+    assert [label, threshold, count, median, worst] == ["FastTD3", "2000", "3/4", "150", "> 240"]
+    # 1 of 4 unreached (not more than a quarter): the IQM is the mean of the middle two, 120 and 180
+    assert interval.startswith("150 [") and interval.endswith(", > 240]")
+    assert rows[1][1:] == ["3000", "0/4", "> 300 [> 300, > 300]", "> 300", "> 300"]  # all four unreached
+    # 1 of 3 unreached (a third): the IQM is the mean of all three, so not reached; the median is 180
+    rows = table_rows(plot.time_table("Hopper-v5", {"fasttd3": [reached[0], reached[1], unreached]}, [2000], REPS))
+    assert rows[0][2] == "2/3" and rows[0][4:] == ["180", "> 240"]
+    # Resamples without the unreached seed (30%) have IQMs of 60, 100, 140 or 180: a finite lower bound
+    iqm, low = rows[0][3].split(" [")[0], rows[0][3].split(" [")[1].split(",")[0]
+    assert iqm == "> 240" and 60 <= float(low) <= 100 and rows[0][3].endswith(", > 240]")
+    # 1 of 5: cut from the top, the IQM is the mean of 60, 120, 180 (sorted 60, 60, 120, 180, inf)
+    rows = table_rows(plot.time_table("Hopper-v5", {"fasttd3": [*reached, reached[0], unreached]}, [2000], REPS))
+    assert rows[0][2] == "4/5" and rows[0][3].startswith("120 [")
+
+
+def test_return_at_is_the_last_evaluation_at_or_before():
     seeds = [run([0, 1000, 2500, 4000]), run([0, 50, 100]), run([0, 900, 1800, 2700]), run([0, 5000])]
-    table = plot.budget_table("Hopper-v5", {"fasttd3": seeds}, 120.0)
-    row = [cell.strip() for cell in table.splitlines()[2].strip("|").split("|")]
-    assert row[0] == "FastTD3" and row[1] == "3"
-    assert row[2].startswith("1467 [")  # 3 seeds: the IQM is their mean
-    assert row[3:] == ["1800", "100", "2500; 100; 1800"]
+    assert plot.return_at(seeds[0], 150.0) == 2500.0  # evaluations at 0, 60, 120 by then: the one at 120
+    assert plot.return_at(seeds[0], 118.0) == 1000.0  # the one at 60
+    late = {**seeds[0], "wall_clock_s": np.array([0.0, 60.4, 120.6, 180.2])}
+    assert plot.return_at(late, 120.0) == 2500.0  # landed 0.6 s late: still the evaluation due at 120 s
+    assert plot.return_at(late, 60.0) == 1000.0
+    # The run that trained only 60 s is left out at 120 s, not read at its last evaluation
+    assert plot.returns_at(seeds, 120.0).tolist() == [2500.0, 100.0, 1800.0]
+    assert plot.returns_at(seeds, 60.0).tolist() == [1000.0, 50.0, 900.0, 5000.0]
     with pytest.raises(ValueError, match="no evaluation"):
         plot.return_at(run([0, 1]), -30.0)
+
+
+def test_returns_table_across_points():
+    seeds = [run([0, 1000, 2500, 4000]), run([0, 50, 100]), run([0, 900, 1800, 2700]), run([0, 5000])]
+    rows = table_rows(plot.returns_table("Hopper-v5", {"fasttd3": seeds}, [60, 120, 240], REPS))
+    row = rows[0]
+    assert row[:2] == ["FastTD3", "4"]
+    # At 60 s: 1000, 50, 900, 5000; IQM of 4 = mean of the middle two (900, 1000)
+    assert row[2].startswith("950 [") and row[3:5] == ["950", "50.00"]
+    # At 120 s: the 60 s run left out, and said so; 3 seeds: the IQM is their mean
+    assert row[5].startswith("1467 [") and row[5].endswith("] (3 of 4 seeds: 1 ended before 120 s)")
+    assert row[6:8] == ["1800", "100"]
+    # At 240 s no run trained that long
+    assert row[8:11] == ["no run trained 240 s", "", ""]
+    assert row[11] == "ended at 180 s; ended at 120 s; ended at 180 s; ended at 60 s"
+
+
+def write_run(folder: Path, lane: str, seed: int, returns: list[float]) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = ["wall_clock_s,transitions,gradient_steps,eval_return_mean,eval_return_std"]
+    lines += [f"{60.0 * i + 0.1},{1000 * i},{10 * i},{value},1.0" for i, value in enumerate(returns)]
+    (folder / f"{lane}_seed{seed}.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_plot_script_writes_the_markdown_and_the_profile(tmp_path, monkeypatch):
+    matplotlib_image = pytest.importorskip("matplotlib.image")
+    task = tmp_path / "Hopper-v5"
+    # fasttd3: 5 seeds, returns at 120 s 100, 200, 300, 400, 5000 (seed 4 also reaches 3000); td3: 2 seeds
+    for seed, value in enumerate([100, 200, 300, 400, 5000]):
+        write_run(task, "fasttd3", seed, [0, value / 2, value])
+    write_run(task, "fasttd3", 10, [0, 0, 2500])  # left out by --seeds
+    write_run(task, "td3", 0, [0, 1000, 2000])
+    write_run(task, "td3", 1, [0, 1000])  # trained 60 s only
+    markdown = tmp_path / "report.md"
+    arguments = ["--results", str(tmp_path), "--at", "60", "120", "--threshold", "2000", "--seeds", "0", "1", "2", "3", "4"]
+    arguments += ["--name", "check", "--reps", str(REPS), "--markdown", str(markdown)]
+    monkeypatch.setattr(sys, "argv", ["plot.py", *arguments])
+    plot.main()
+    text = markdown.read_text()
+    assert text.startswith("## Hopper-v5\n")
+    returns = {row[0]: row for row in table_rows(text.split("\n\n")[3])}
+    assert set(returns) == {"FastTD3", "SB3 TD3"}
+    fasttd3 = returns["FastTD3"]
+    # At 120 s: 100, 200, 300, 400, 5000: one cut at each end, IQM 300; the worst seed 100
+    assert fasttd3[1] == "5 (0, 1, 2, 3, 4)" and fasttd3[5].startswith("300 [") and fasttd3[6:8] == ["300", "100"]
+    assert returns["SB3 TD3"][5].endswith("(1 of 2 seeds: 1 ended before 120 s)")
+    times = table_rows(text.split("\n\n")[2])
+    assert times[0] == ["FastTD3", "2000", "1/5", "> 120 [> 120, > 120]", "> 120", "> 120"]
+    assert times[1][:3] == ["SB3 TD3", "2000", "1/2"]
+    image = matplotlib_image.imread(task / "Hopper-v5_check_profile.png")
+    assert image.shape[0] > 100 and image.shape[1] > 100
+    assert (task / "Hopper-v5_check_wallclock.png").exists()
 
 
 def test_update_throughput_times_every_mode_interleaved():

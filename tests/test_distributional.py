@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from sb3_fasttd3.common.distributional import (
     categorical_projection,
     expectation,
+    gaussian_logits,
     make_support,
     pessimistic_distribution,
 )
@@ -125,3 +126,16 @@ def test_pessimistic_distribution_matches_loop():
 def test_bad_support_is_refused(num_atoms, v_min, v_max):
     with pytest.raises(ValueError):
         make_support(v_min, v_max, num_atoms)
+
+
+@settings(max_examples=50, deadline=None)
+@given(v_min=st.floats(-1000.0, 0.0), width=st.floats(1.0, 2000.0), position=st.floats(0.1, 0.9))
+def test_gaussian_logits_are_a_distribution_centred_where_asked(v_min, width, position):
+    support = make_support(v_min, v_min + width, 101)
+    centre = v_min + position * width
+    probs = gaussian_logits(support, centre, 0.05 * width).exp()
+    assert probs.sum().item() == pytest.approx(1.0, abs=1e-5)
+    # 0.1-0.9 of the way: at least 2 stds from either end, so the truncation moves the mean by < 1% of the width
+    assert expectation(probs, support).item() == pytest.approx(centre, abs=0.01 * width)
+    # A centre outside the support is clipped to its end
+    assert gaussian_logits(support, v_min - 10 * width, 0.05 * width).argmax().item() == 0

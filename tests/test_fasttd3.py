@@ -185,6 +185,27 @@ def test_twin_critics_are_independent():
     assert first.abs().sum() > 0 and (second is None or th.all(second == 0))
 
 
+@both_algorithms
+@pytest.mark.parametrize(
+    "v_min, v_max, policy_kwargs, expected",
+    [
+        (-250.0, 1250.0, dict(critic_initial_value=0.0), 0.0),  # 0, wherever the support's midpoint is
+        (-100.0, 500.0, dict(critic_initial_value=0.0), 0.0),
+        (0.0, 100.0, dict(critic_initial_value=40.0), 40.0),
+        (-250.0, 1250.0, {}, 500.0),  # the default, PyTorch's initialisation: near the midpoint
+    ],
+)
+def test_critics_start_at_their_initial_value(algorithm, v_min, v_max, policy_kwargs, expected):
+    obs, actions = 3.0 * th.randn(512, 3), 2.0 * th.rand(512, 1) - 1.0
+    model = small_model(
+        algorithm=algorithm, v_min=v_min, v_max=v_max, num_atoms=101, policy_kwargs=dict(net_arch=[64, 64], **policy_kwargs)
+    )
+    for critic in (model.critic, model.critic_target):
+        # Every input, both twins, within 2% of the support's width (5% for PyTorch's random outputs)
+        tolerance = (0.02 if "critic_initial_value" in policy_kwargs else 0.05) * (v_max - v_min)
+        assert (critic.q_values(obs, actions) - expected).abs().max().item() < tolerance
+
+
 # ---------------------------------------------------------------------------------------- saving
 
 
@@ -215,7 +236,8 @@ def test_save_load_round_trip_is_exact(tmp_path, algorithm):
     # Device tensors and compiled callables are not pickled into the zip's data
     with zipfile.ZipFile(tmp_path / "model.zip") as archive:
         data = json.loads(archive.read("data"))
-    assert not {"_last_obs_tensor", "_train_stats", "exploration_std", "log_ent_coef", "actor", "critic"} & data.keys()
+    unpickled = {"_last_obs_tensor", "_train_stats", "_episode_values", "exploration_std", "log_ent_coef", "actor", "critic"}
+    assert not unpickled & data.keys()
 
 
 @both_algorithms

@@ -315,6 +315,7 @@ class NoFeatures(nn.Module):
         (dict(train_freq=0), r"train_freq must be an integer >= 1 \(got 0\)"),
         (dict(train_freq=(2, "episodes")), r"train_freq must be an integer >= 1 or \(integer >= 1, 'step' or 'episode'\)"),
         (dict(gradient_steps=-2), r"gradient_steps must be an integer >= -1"),
+        (dict(max_grad_norm=0.0), r"max_grad_norm must be a number > 0 \(got 0.0\)"),
         (dict(n_steps=0), r"n_steps must be an integer >= 1 \(got 0\)"),
         (dict(policy_delay=0), r"policy_delay must be an integer >= 1"),
         (dict(target_policy_noise=-0.1), r"target_policy_noise must be a number >= 0"),

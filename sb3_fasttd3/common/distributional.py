@@ -88,3 +88,16 @@ def pessimistic_distribution(dists: th.Tensor, support: th.Tensor) -> th.Tensor:
     pessimistic_critic = expectation(dists, support).argmin(dim=0)  # [batch]
     index = pessimistic_critic.view(1, -1, 1).expand(1, *dists.shape[1:])
     return dists.gather(0, index)
+
+
+def gaussian_logits(support: th.Tensor, centre: float, std: float) -> th.Tensor:
+    """
+    :param support: The atoms, ``(num_atoms,)``
+    :param centre: Where the distribution is centred (clipped to the support)
+    :param std: Its standard deviation, in the support's units
+    :return: Logits (log-probabilities) of a Gaussian discretised on the atoms, ``(num_atoms,)``, each atom's
+        probability floored at ``exp(-20)`` times the peak's: the Gaussian's tails would otherwise reach float32's
+        subnormal numbers (below ``exp(-87)``), which CPUs compute many times slower (the critic steps took 1.6x)
+    """
+    centre = min(max(centre, support[0].item()), support[-1].item())
+    return (-0.5 * ((support - centre) / std) ** 2).clamp(min=-20.0).log_softmax(dim=-1)

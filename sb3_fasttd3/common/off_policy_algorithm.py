@@ -40,6 +40,7 @@ from sb3_fasttd3.common.checkpoints import (
     final_path,
     restore_rng_states,
 )
+from sb3_fasttd3.common.diagnostics import EpisodeValueTracker, clip_gradients, normalizer_statistics
 from sb3_fasttd3.common.distributed import DataParallel, is_main_process, rank_device
 from sb3_fasttd3.common.distributional import categorical_projection, expectation, pessimistic_distribution
 from sb3_fasttd3.common.env_state import restore_vec_env, snapshot_vec_env
@@ -113,6 +114,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         v_max: float,
         normalize_obs: bool,
         normalize_reward: bool,
+        max_grad_norm: float | None,
         amp: bool | str,
         compile: bool | str,
         distributed: bool | str,
@@ -165,6 +167,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self.v_max = v_max
         self.normalize_obs = normalize_obs
         self.normalize_reward = normalize_reward
+        self.max_grad_norm = max_grad_norm
         self.amp = amp
         self.compile = compile
         self.distributed = distributed
@@ -251,6 +254,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         # Per-env discounted returns, for reward scaling (saved with the model)
         self.discounted_returns = th.zeros(self.n_envs, device=self.device)
         self._train_stats = DeviceMeans()
+        self._episode_values = EpisodeValueTracker(self.n_envs, self.gamma, self.device)
         self._health = TrainingHealth(self.device)
         self._next_health_check = self._n_updates + CHECK_INTERVAL
         self._convert_train_freq()
@@ -437,6 +441,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
                 noise = th.as_tensor(action_noise(), dtype=th.float32, device=self.device)
                 scaled_actions = (scaled_actions + noise.reshape(scaled_actions.shape)).clamp(-1.0, 1.0)
             actions = self.policy.unscale_action_tensor(scaled_actions)
+            values = self._twin_q_values(self.policy.obs_normalizer(obs), scaled_actions)
 
         try:
             step = self._env_stepper.step(actions)
@@ -448,6 +453,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._last_obs, self._last_obs_tensor = step.env_obs, step.last_obs
         ended = step.terminations | step.truncations
         self._on_episodes_end(ended)
+        self._record_episode_values(values, step.rewards, ended)
         n_finished = int(step.dones.sum())
         if self.normalize_reward:
             self.discounted_returns = self.gamma * self.discounted_returns + step.rewards
@@ -462,6 +468,14 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             finished = np.flatnonzero(step.dones).tolist()
             action_noise.reset(**(dict(indices=finished) if env.num_envs > 1 else {}))
         return step
+
+    def _record_episode_values(self, values: th.Tensor, rewards: th.Tensor, ended: th.Tensor) -> None:
+        """Add the critic's start values and the realised discounted returns of the episodes that just ended."""
+        with th.no_grad():
+            rewards = self.reward_scaler(rewards) if self.normalize_reward else rewards
+            start_values, returns, n_ended = self._episode_values.step(values, rewards, ended)
+        self._train_stats.add_weighted("q_episode_start", start_values, n_ended)
+        self._train_stats.add_weighted("discounted_return", returns, n_ended)
 
     def _merged_over_ranks(self, moments: dict[str, Moments]) -> dict[str, Moments]:
         """:return: The moments of all ranks' batches together (``moments`` itself in a single process)."""
@@ -510,20 +524,26 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
                     th.compiler.cudagraph_mark_step_begin()
                 yield data
 
-    def _optimizer_step(self, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+    def _optimizer_step(self, optimizer: th.optim.Optimizer, loss: th.Tensor) -> th.Tensor:
         """
-        One step of ``optimizer`` on ``loss``: zero_grad, backward, step; then the projection of the
-        network's SimbaV2 weight matrices back onto the unit sphere, as the SimbaV2 paper prescribes.
+        One step of ``optimizer`` on ``loss``: zero_grad, backward, gradient clipping to ``max_grad_norm``
+        (if set), step; then the projection of the network's SimbaV2 weight matrices back onto the unit
+        sphere, as the SimbaV2 paper prescribes.
+
+        :return: The L2 norm of the gradient before clipping (0-d tensor, on the device)
         """
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        parameters = [p for group in optimizer.param_groups for p in group["params"]]
         if self._data_parallel is not None:
             # Every rank steps with the gradient of all ranks' batches (the mean of their means)
-            self._data_parallel.average_gradients([p for group in optimizer.param_groups for p in group["params"]])
+            self._data_parallel.average_gradients(parameters)
+        gradient_norm = clip_gradients(parameters, self.max_grad_norm)
         optimizer.step()
         sphere_weights = self._sphere_weights.get(optimizer)
         if sphere_weights:
             project_to_sphere(sphere_weights)
+        return gradient_norm
 
     def _update_critic_target(self) -> None:
         """
@@ -644,9 +664,17 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._check_training_health()
         return self
 
+    def _state_statistics(self) -> dict[str, th.Tensor]:
+        """:return: Statistics of the current training state logged at each dump under ``train/`` (0-d tensors)."""
+        statistics = normalizer_statistics(self.policy.obs_normalizer)
+        if self.normalize_reward:
+            statistics["reward_scale"] = self.reward_scaler.scale()
+        return statistics
+
     def dump_logs(self) -> None:
         self._check_training_health()
         # Training statistics accumulate on the device and are read once per log dump
+        self._train_stats.add(**self._state_statistics())
         for name, value in self._train_stats.pop().items():
             self.logger.record(f"train/{name}", value)
         if self._data_parallel is None:
@@ -680,6 +708,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             "_critic_batch_norm_stats",
             "_critic_target_batch_norm_stats",
             "_train_stats",
+            "_episode_values",
             "_health",
             "_last_obs_tensor",
             "_use_amp",

@@ -16,7 +16,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_fasttd3.common.distributional import expectation, make_support
+from sb3_fasttd3.common.distributional import expectation, gaussian_logits, make_support
 from sb3_fasttd3.common.fused import fused_dtypes, mlp_forward
 from sb3_fasttd3.common.normalization import ObservationNormalizer
 from sb3_fasttd3.common.simba import make_network
@@ -29,6 +29,8 @@ DEFAULT_NET_ARCH = {
 #: (actor key, critic-only key) pairs of the asymmetric Dict observations of common simulators:
 #: MuJoCo Playground and EnvPool's Playground ports, then IsaacLab
 ASYMMETRIC_KEY_CONVENTIONS = (("state", "privileged_state"), ("policy", "critic"))
+#: Standard deviation of the critics' initial distribution, as a share of the support's width
+INITIAL_DISTRIBUTION_WIDTH = 0.05
 
 
 class FastActor(BasePolicy):
@@ -90,6 +92,8 @@ class DistributionalCritic(BaseModel):
     :param fused: Dtypes in which Linear+ReLU layers run fused (see :func:`~sb3_fasttd3.common.fused.fused_dtypes`)
     :param network: ``"mlp"`` or ``"simbav2"`` (see :func:`~sb3_fasttd3.common.simba.make_network`)
     :param simnorm_group_size: SimNorm on the penultimate features, with groups of this size (None: none)
+    :param initial_value: The MLP critics' expected value at initialisation (see :class:`FastPolicy`'s
+        ``critic_initial_value``); None: PyTorch's initialisation
     """
 
     support: th.Tensor
@@ -110,6 +114,7 @@ class DistributionalCritic(BaseModel):
         fused: frozenset[th.dtype] = frozenset(),
         network: str = "mlp",
         simnorm_group_size: int | None = None,
+        initial_value: float | None = None,
     ):
         super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=False)
         self.n_critics = n_critics
@@ -121,6 +126,13 @@ class DistributionalCritic(BaseModel):
             for _ in range(n_critics)
         )
         self.register_buffer("support", make_support(v_min, v_max, num_atoms))
+        if initial_value is not None and network == "mlp":
+            # The output biases: a Gaussian on the support centred on initial_value (PyTorch's initialisation
+            # starts near the support's midpoint, which bootstrapped targets unlearn only by gamma per target update)
+            logits = gaussian_logits(self.support, initial_value, INITIAL_DISTRIBUTION_WIDTH * (v_max - v_min))
+            with th.no_grad():
+                for q_network in self.q_networks:
+                    q_network[-1].bias.copy_(logits)
 
     def features(self, obs: PyTorchObs) -> th.Tensor:
         """:return: The features of preprocessed, normalised observations."""
@@ -240,6 +252,13 @@ class FastPolicy(BasePolicy):
     :param optimizer_class: Optimiser of both networks (AdamW by default)
     :param optimizer_kwargs: Optimiser arguments other than the learning rate.
         With AdamW, ``weight_decay`` defaults to 0.1; with Adam or AdamW, ``fused`` defaults to True
+    :param critic_initial_value: The MLP critics' expected value at initialisation: their output biases
+        start as the logits of a Gaussian on the support centred there (std 5% of the support's width).
+        ``None`` (the default): PyTorch's initialisation, which starts them near the support's midpoint
+        (500 for ``[-250, 1250]``); the bootstrapped targets unlearn that by a factor ``gamma`` per
+        ``1 / tau`` updates. Measured on HalfCheetah (benchmarks/README.md, "Learning across seeds"), starting
+        at 0 made the early actor aggressive and more seeds flipped onto their backs, so it is not the default.
+        SimbaV2 critics keep their own head
     """
 
     actor: FastActor
@@ -271,6 +290,7 @@ class FastPolicy(BasePolicy):
         fuse_linear_relu: bool | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.AdamW,
         optimizer_kwargs: dict[str, Any] | None = None,
+        critic_initial_value: float | None = None,
     ):
         optimizer_kwargs = dict(optimizer_kwargs or {})
         if optimizer_class is th.optim.AdamW:
@@ -303,6 +323,7 @@ class FastPolicy(BasePolicy):
         self.fused = fused_dtypes(fuse_linear_relu)
         self.action_dim = get_action_dim(action_space)
         self.num_atoms, self.v_min, self.v_max = num_atoms, v_min, v_max
+        self.critic_initial_value = critic_initial_value
 
         self.actor_keys, self.critic_only_keys = resolve_observation_keys(observation_space, actor_keys, critic_only_keys)
         if share_features_extractor and self.critic_only_keys:
@@ -366,6 +387,7 @@ class FastPolicy(BasePolicy):
             fused=self.fused,
             network=self.network,
             simnorm_group_size=self.critic_simnorm,
+            initial_value=self.critic_initial_value,
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -390,6 +412,7 @@ class FastPolicy(BasePolicy):
                 fuse_linear_relu=self.fuse_linear_relu,
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
+                critic_initial_value=self.critic_initial_value,
             )
         )
         return data

@@ -99,17 +99,26 @@ class DeviceMeans:
 
     def __init__(self) -> None:
         self._sums: dict[str, th.Tensor] = {}
+        self._weights: dict[str, th.Tensor | int] = {}
         self._counts: dict[str, int] = {}
 
     def add(self, **values: th.Tensor) -> None:
         """Add one value (a 0-d tensor) to each named statistic."""
         for name, value in values.items():
-            value = value.detach()
-            self._sums[name] = self._sums[name] + value if name in self._sums else value.clone()
-            self._counts[name] = self._counts.get(name, 0) + 1
+            self.add_weighted(name, value, 1)
+
+    def add_weighted(self, name: str, total: th.Tensor, weight: th.Tensor | int) -> None:
+        """
+        Add a sum of ``weight`` values (0-d tensors, e.g. over the episodes that ended at a step) to ``name``,
+        whose mean is then its total over its total weight (omitted while that weight is 0).
+        """
+        total = total.detach()
+        self._sums[name] = self._sums[name] + total if name in self._sums else total.clone()
+        self._weights[name] = self._weights.get(name, 0) + weight
+        self._counts[name] = self._counts.get(name, 0) + 1
 
     def count(self, name: str) -> int:
-        """:return: How many values ``name`` has had since the last :meth:`pop`."""
+        """:return: How many values ``name`` has had added since the last :meth:`pop`."""
         return self._counts.get(name, 0)
 
     def means(self) -> dict[str, float]:
@@ -117,12 +126,16 @@ class DeviceMeans:
         names = list(self._sums)
         if not names:
             return {}
-        sums = th.stack([self._sums[name].float() for name in names]).tolist()
-        return {name: total / self._counts[name] for name, total in zip(names, sums)}
+        device = self._sums[names[0]].device
+        sums = th.stack([self._sums[name].float() for name in names])
+        weights = th.stack([th.as_tensor(self._weights[name], dtype=th.float32, device=device) for name in names])
+        sums_and_weights = th.stack([sums, weights]).tolist()
+        return {name: total / weight for name, total, weight in zip(names, *sums_and_weights) if weight > 0}
 
     def pop(self) -> dict[str, float]:
         """:return: The means since the last call, then starts anew."""
         means = self.means()
         self._sums.clear()
+        self._weights.clear()
         self._counts.clear()
         return means

@@ -132,6 +132,8 @@ def check_off_policy_arguments(checker: ArgumentChecker, algorithm: type, argume
             math.isfinite(v_min) and math.isfinite(v_max), f"v_min and v_max must be finite (got {v_min}, {v_max})"
         )
         checker.require(v_min < v_max, f"v_min must be smaller than v_max (got v_min={v_min}, v_max={v_max})")
+    if arguments["max_grad_norm"] is not None:
+        checker.number("max_grad_norm", arguments["max_grad_norm"], 0.0, low_open=True)
     for name in ("use_cdq", "normalize_obs", "normalize_reward", "optimize_memory_usage"):
         checker.choice(name, arguments[name], (True, False))
     checker.choice("amp", arguments["amp"], AMP_CHOICES)

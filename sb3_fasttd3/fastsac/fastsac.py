@@ -8,6 +8,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorch
 
 from sb3_fasttd3.common.acceleration import autocast
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples
+from sb3_fasttd3.common.diagnostics import tanh_saturation
 from sb3_fasttd3.common.off_policy_algorithm import FastOffPolicyAlgorithm
 from sb3_fasttd3.common.policies import DistributionalCritic
 from sb3_fasttd3.common.type_aliases import TensorObs
@@ -117,6 +118,7 @@ class FastSAC(FastOffPolicyAlgorithm):
         v_max: float = 250.0,
         normalize_obs: bool = True,
         normalize_reward: bool = False,
+        max_grad_norm: float | None = None,
         amp: bool | str = "auto",
         compile: bool | str = False,
         distributed: bool | str = "auto",
@@ -204,16 +206,21 @@ class FastSAC(FastOffPolicyAlgorithm):
             # The target actions are sampled with the actor in evaluation mode (as FastTD3's)
             self.actor.set_training_mode(False)
             critic_loss, critic_stats = self._critic_loss_fn(data)
-            self._optimizer_step(self.critic.optimizer, critic_loss)
-            self._record_training(critic_loss=critic_loss, **critic_stats, ent_coef=self._current_ent_coef().squeeze())
+            critic_grad_norm = self._optimizer_step(self.critic.optimizer, critic_loss)
+            self._record_training(
+                critic_loss=critic_loss,
+                critic_grad_norm=critic_grad_norm,
+                **critic_stats,
+                ent_coef=self._current_ent_coef().squeeze(),
+            )
 
             if self._n_updates % self.policy_delay == 0:
                 self.actor.set_training_mode(True)
                 # The actor loss differentiates through the critic but needs none of its weight gradients
                 with frozen(self._critic_trained_params):
-                    actor_loss, log_prob = self._actor_loss_fn(data)
-                    self._optimizer_step(self.actor.optimizer, actor_loss)
-                self._record_training(actor_loss=actor_loss)
+                    actor_loss, log_prob, actor_stats = self._actor_loss_fn(data)
+                    actor_grad_norm = self._optimizer_step(self.actor.optimizer, actor_loss)
+                self._record_training(actor_loss=actor_loss, actor_grad_norm=actor_grad_norm, **actor_stats)
                 if self.ent_coef_optimizer is not None:
                     ent_coef_loss = self._ent_coef_loss(log_prob, data.weights)
                     self._optimizer_step(self.ent_coef_optimizer, ent_coef_loss)
@@ -229,13 +236,17 @@ class FastSAC(FastOffPolicyAlgorithm):
         next_actions, next_log_prob = self.actor.action_log_prob(next_obs)
         return next_actions, -self._current_ent_coef() * next_log_prob
 
-    def _actor_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, th.Tensor]:
-        """:return: ``alpha * log pi(a|s) - Q(s, a)`` for sampled actions (weighted mean), and their log-probabilities."""
+    def _actor_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+        """
+        :return: ``alpha * log pi(a|s) - Q(s, a)`` for sampled actions (weighted mean), their log-probabilities,
+            and the share of the sampled actions' components whose tanh is saturated (``|pre-tanh| > 3``)
+        """
         with autocast(self.device, self._use_amp):
             obs = self.policy.obs_normalizer(data.observations, self._network_dtype)
             actions, log_prob = self.actor.action_log_prob(obs)
             q_values = self._twin_q_values(obs, actions)
-        return weighted_mean(self._current_ent_coef() * log_prob - q_values, data.weights), log_prob.detach()
+        loss = weighted_mean(self._current_ent_coef() * log_prob - q_values, data.weights)
+        return loss, log_prob.detach(), {"actor_tanh_saturation": tanh_saturation(actions)}
 
     def _ent_coef_loss(self, log_prob: th.Tensor, weights: th.Tensor) -> th.Tensor:
         """:return: SB3's temperature loss ``-log(alpha) * (log pi + target_entropy)`` (weighted mean)."""

@@ -7,6 +7,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorch
 
 from sb3_fasttd3.common.acceleration import autocast
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples
+from sb3_fasttd3.common.diagnostics import tanh_saturation
 from sb3_fasttd3.common.off_policy_algorithm import FastOffPolicyAlgorithm
 from sb3_fasttd3.common.policies import DistributionalCritic
 from sb3_fasttd3.common.type_aliases import TensorObs
@@ -75,6 +76,8 @@ class FastTD3(FastOffPolicyAlgorithm):
     :param normalize_obs: Normalise observations with running mean and variance
     :param normalize_reward: Scale rewards by the running std of the discounted return,
         bounded so that returns stay within ``min(|v_min|, |v_max|)``
+    :param max_grad_norm: Clip the gradient of each network (critics, actor) to this L2 norm before its
+        optimiser step (``None``: no clipping). The norms before clipping are logged as ``train/*_grad_norm``
     :param amp: bf16 autocast of the gradient steps: ``True``, ``False``, or ``"auto"`` (bf16 on
         CUDA and on CPUs with bf16 matrix units such as AMX, fp32 elsewhere). Softmax, projection,
         losses and optimiser states stay in fp32
@@ -135,6 +138,7 @@ class FastTD3(FastOffPolicyAlgorithm):
         v_max: float = 250.0,
         normalize_obs: bool = True,
         normalize_reward: bool = False,
+        max_grad_norm: float | None = None,
         amp: bool | str = "auto",
         compile: bool | str = False,
         distributed: bool | str = "auto",
@@ -205,16 +209,16 @@ class FastTD3(FastOffPolicyAlgorithm):
             # Target actions come from the online actor in evaluation mode (SB3's TD3 uses its target actor)
             self.actor.set_training_mode(False)
             critic_loss, critic_stats = self._critic_loss_fn(data)
-            self._optimizer_step(self.critic.optimizer, critic_loss)
-            self._record_training(critic_loss=critic_loss, **critic_stats)
+            critic_grad_norm = self._optimizer_step(self.critic.optimizer, critic_loss)
+            self._record_training(critic_loss=critic_loss, critic_grad_norm=critic_grad_norm, **critic_stats)
 
             if self._n_updates % self.policy_delay == 0:
                 self.actor.set_training_mode(True)
                 # The actor loss differentiates through the critic but needs none of its weight gradients
                 with frozen(self._critic_trained_params):
-                    actor_loss = self._actor_loss_fn(data)
-                    self._optimizer_step(self.actor.optimizer, actor_loss)
-                self._record_training(actor_loss=actor_loss)
+                    actor_loss, actor_stats = self._actor_loss_fn(data)
+                    actor_grad_norm = self._optimizer_step(self.actor.optimizer, actor_loss)
+                self._record_training(actor_loss=actor_loss, actor_grad_norm=actor_grad_norm, **actor_stats)
 
             # After every critic step (the actor step reads the critics only, not their targets)
             self._update_critic_target()
@@ -227,12 +231,27 @@ class FastTD3(FastOffPolicyAlgorithm):
         noise = th.randn_like(scaled_actions, dtype=th.float32) * self.target_policy_noise
         return (scaled_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1.0, 1.0), None
 
-    def _actor_loss(self, data: DeviceReplaySamples) -> th.Tensor:
-        """:return: Minus the twins' expected value of the actor's actions (their min with CDQ, else their mean)."""
+    def _actor_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """
+        :return: Minus the twins' expected value of the actor's actions (their min with CDQ, else their mean),
+            and the share of the actions' components whose tanh is saturated (``|pre-tanh| > 3``)
+        """
         with autocast(self.device, self._use_amp):
             obs = self.policy.obs_normalizer(data.observations, self._network_dtype)
-            q_values = self._twin_q_values(obs, self.actor(obs))
-        return -weighted_mean(q_values, data.weights)
+            actions = self.actor(obs)
+            q_values = self._twin_q_values(obs, actions)
+        return -weighted_mean(q_values, data.weights), {"actor_tanh_saturation": tanh_saturation(actions)}
+
+    def _state_statistics(self) -> dict[str, th.Tensor]:
+        statistics = super()._state_statistics()
+        if self.action_noise is None:
+            # The per-env exploration noise scales in use
+            statistics.update(
+                exploration_std_mean=self.exploration_std.mean(),
+                exploration_std_min=self.exploration_std.min(),
+                exploration_std_max=self.exploration_std.max(),
+            )
+        return statistics
 
     # ------------------------------------------------------------------ SB3 hooks
 
