@@ -139,6 +139,9 @@ def main() -> None:
         help="write SB3's logs (train/ diagnostics at every evaluation) as progress.csv and TensorBoard events here",
     )
     parser.add_argument(
+        "--save-model", type=Path, default=None, help="save the trained model here (SB3's zip) when the budget is spent"
+    )
+    parser.add_argument(
         "--out", type=Path, default=None, help="CSV path (default: benchmarks/results/<env>/<algo>_seed<seed>.csv)"
     )
     args = parser.parse_args()
@@ -192,6 +195,8 @@ def main() -> None:
     if is_main_process():
         metadata["final"] = callback.rows[-1]
         out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))
+        if args.save_model is not None:
+            model.save(args.save_model)
 
 
 if __name__ == "__main__":

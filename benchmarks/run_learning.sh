@@ -113,9 +113,29 @@ reliability() {
         lane fp32 HalfCheetah-v5 $seed learning_starts=null &  # the entry before learning_starts: 10000
         wait
     done
-    lane ls10k HalfCheetah-v5 5 learning_starts=10000 & lane ls10k Hopper-v5 0 learning_starts=10000 & wait
-    lane ls10k HalfCheetah-v5 6 learning_starts=10000 & lane ls10k Walker2d-v5 0 learning_starts=10000 & wait
-    lane ls10k HalfCheetah-v5 7 learning_starts=10000 & lane ls10k Hopper-v5 1 learning_starts=10000 & wait
+    for seed in 5 6 7; do
+        lane ls10k HalfCheetah-v5 $seed learning_starts=10000 &
+        lane fp32 HalfCheetah-v5 $seed learning_starts=null &
+        wait
+    done
+    # Hopper and Walker2d: learning_starts=10000, then with 3-step returns (n3) or TD3's target policy noise (tpn02)
+    lane ls10k Hopper-v5 0 learning_starts=10000 & lane ls10k Hopper-v5 1 learning_starts=10000 & wait
+    lane ls10k Walker2d-v5 0 learning_starts=10000 & lane ls10k-n3 Hopper-v5 0 learning_starts=10000 n_steps=3 & wait
+    lane ls10k-n3 Hopper-v5 1 learning_starts=10000 n_steps=3 & lane ls10k-tpn02 Hopper-v5 0 learning_starts=10000 target_policy_noise=0.2 & wait
+    lane ls10k-n3 Walker2d-v5 0 learning_starts=10000 n_steps=3 & lane ls10k-tpn02 Hopper-v5 1 learning_starts=10000 target_policy_noise=0.2 & wait
+    # The stalled HalfCheetah seeds again, saved, for benchmarks/normalizer_features.py (which features drifted)
+    for seed in 2 7; do
+        python benchmarks/learning.py --algo fasttd3 --env HalfCheetah-v5 --seed $seed --budget-seconds 600 --eval-every 60 \
+            --threads 1 --out "benchmarks/results/HalfCheetah-v5/fasttd3-fp32-saved_seed$seed.csv" \
+            --save-model "benchmarks/results/HalfCheetah-v5/models/fp32_seed$seed.zip" --set learning_starts=null &
+    done
+    wait
+    # The shipped Hopper and Walker2d entries for 1800 s: do they leave the plateau with about 3x the updates?
+    for env in Hopper-v5 Walker2d-v5; do
+        python benchmarks/learning.py --algo fasttd3 --env $env --seed 0 --budget-seconds 1800 --eval-every 60 --threads 1 \
+            --out "benchmarks/results/$env/fasttd3-fp32_seed0.csv" --log-dir "benchmarks/results/$env/diagnostics/fp32_seed0" &
+    done
+    wait
 }
 case "${1:-all}" in
     lane1) lane1 ;;

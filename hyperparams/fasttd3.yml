@@ -35,8 +35,8 @@ Hopper-v5: &mujoco-cpu
 
 # 10000 random transitions before learning (the paper's 10 vector steps of 1024 envs; the default here would be
 # 320): on the fp32 machine (2 cores, no bf16 units, about a third of the AMX machine's updates per second), 600 s,
-# seeds 0-4 side by side with the entry without it: worst seed 2342 against 1087 (seed 2 flipped onto its back
-# without it), IQM 3977 against 3729, median 3955 against 4198 (benchmarks/README.md, "Learning across seeds").
+# seeds 0-7 side by side with the entry without it: worst seed 2342 against 1087 (seed 2 flipped onto its back
+# without it), IQM 3983 against 3233, median 3977 against 3289 (benchmarks/README.md, "Learning across seeds").
 # Without it, on the AMX machine, seeds 0-4: 5000 at 480 / 240 / not reached (1736 at 540 s) / 480 / 540 s;
 # with 2 steps of 2048 (an older setting): 5000 at 960 s / 720 s (seeds 0 / 1), 6392 at 1800 s.
 # SB3 TD3 (zoo) 5000 at 1560 s / 1320 s (seeds 0 / 1), SB3 SAC (zoo) 5014 at 1800 s / 4333 at 1800 s (AMX machine).

@@ -6,11 +6,11 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common.policies import resolve_observation_keys
 from tests.test_fasttd3 import both_algorithms
+from tests.test_learning import assert_learns
 from tests.test_sb3_behaviour import actor_input_size
 
 SMALL = dict(batch_size=64, num_atoms=21, v_min=-1600.0, v_max=0.0, learning_starts=32, policy_kwargs=dict(net_arch=[32, 32]))
@@ -160,6 +160,4 @@ def test_asymmetric_agent_learns_from_a_noisy_actor_observation():
         v_max=0.0,
         policy_kwargs=dict(net_arch=dict(pi=[64, 64], qf=[256, 256])),
     )
-    model.learn(20_000)
-    mean_return, _ = evaluate_policy(model, noisy_pendulum(n_envs=1, seed=100), n_eval_episodes=10)
-    assert mean_return > -400, f"mean return {mean_return:.1f}"
+    assert_learns(model, lambda seed: noisy_pendulum(n_envs=10, seed=seed), seed=0, threshold=-400.0)

@@ -1,9 +1,14 @@
 """
 The benchmark tools: ``plot.py``'s tables (per seed, and across seeds with rliable's IQM and stratified
-bootstrap intervals) against values worked out by hand, and a tiny run of ``update_throughput.py``.
+bootstrap intervals) against values worked out by hand, and tiny runs of ``update_throughput.py``,
+``learning.py`` and ``normalizer_features.py``.
 """
 
+import csv
 import importlib.util
+import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -12,6 +17,7 @@ import pytest
 import torch as th
 from torch.utils import flop_counter
 
+from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common import fused
 
 BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
@@ -235,6 +241,42 @@ def test_plot_script_writes_the_markdown_and_the_profile(tmp_path, monkeypatch):
     image = matplotlib_image.imread(task / "Hopper-v5_check_profile.png")
     assert image.shape[0] > 100 and image.shape[1] > 100
     assert (task / "Hopper-v5_check_wallclock.png").exists()
+
+
+def test_learning_benchmark_writes_its_csv_logs_and_model(tmp_path):
+    # A short run of benchmarks/learning.py as the benchmark scripts call it, with --log-dir and --save-model
+    out, logs, saved = tmp_path / "run.csv", tmp_path / "logs", tmp_path / "model.zip"
+    command = [sys.executable, str(BENCHMARKS / "learning.py"), "--algo", "fasttd3", "--env", "Pendulum-v1", "--seed", "3"]
+    command += ["--timesteps", "1600", "--eval-every", "0.5", "--eval-episodes", "2", "--set", "batch_size=64"]
+    command += ["--out", str(out), "--log-dir", str(logs), "--save-model", str(saved)]
+    subprocess.run(command, check=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    with out.open() as file:
+        rows = list(csv.DictReader(file))
+    assert list(rows[0]) == ["wall_clock_s", "transitions", "gradient_steps", "eval_return_mean", "eval_return_std"]
+    assert rows[0]["transitions"] == "16" and rows[-1]["transitions"] == "1600" and len(rows) >= 2
+    metadata = json.loads(out.with_suffix(".json").read_text())
+    assert (
+        metadata["seed"] == 3
+        and metadata["hyperparams"]["batch_size"] == "64"
+        and metadata["final"] == {key: float(value) if "." in value else int(value) for key, value in rows[-1].items()}
+    )
+    with (logs / "progress.csv").open() as file:
+        progress = list(csv.DictReader(file))
+    # One row per evaluation, with the train/ diagnostics (no episode ended: Pendulum's last 200 steps, these 100)
+    assert len(progress) == len(rows) and "train/obs_mean_abs_max" in progress[0]
+    assert any(row["train/critic_loss"] for row in progress)
+    model = FastTD3.load(saved)
+    assert model.num_timesteps == 1600 and model.batch_size == 64
+    # normalizer_features.py lists the saved normaliser's features by |running mean|
+    command = [sys.executable, str(BENCHMARKS / "normalizer_features.py"), "--model", str(saved), "--env", "Pendulum-v1"]
+    listing = subprocess.run([*command, "--top", "2", "--episodes", "2"], check=True, capture_output=True, text=True)
+    rows = [
+        line.strip("|").split("|") for line in listing.stdout.splitlines() if line.startswith("| ") and "feature" not in line
+    ]
+    running_mean = model.policy.obs_normalizer.normalizers[next(iter(model.policy.obs_normalizer.normalizers))].mean
+    assert [int(row[0]) for row in rows] == running_mean.abs().argsort(descending=True)[:2].tolist()
+    assert float(rows[0][1]) == pytest.approx(running_mean[int(rows[0][0])].item(), abs=1e-3)
+    assert "400 evaluation steps over 2 episodes" in listing.stdout  # Pendulum's episodes last 200 steps
 
 
 def test_update_throughput_times_every_mode_interleaved():

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import zipfile
+import zlib
 from pathlib import Path
 
 import gymnasium as gym
@@ -21,7 +22,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
 from sb3_fasttd3 import FastSAC, FastTD3
-from sb3_fasttd3.common import checkpoints
+from sb3_fasttd3.common import checkpoints, env_state
 from sb3_fasttd3.common.checkpoints import CheckpointError
 from sb3_fasttd3.common.health import TrainingDivergedError
 from sb3_fasttd3.envs import BatchedPendulumEnv
@@ -70,6 +71,24 @@ def test_a_resume_without_the_envs_state_resets_them_and_says_so(tmp_path):
     assert loaded._last_obs is None
     loaded.learn(20, reset_num_timesteps=False)
     assert loaded.num_timesteps == 80
+
+
+def test_the_envs_state_is_saved_compressed_and_old_uncompressed_snapshots_still_restore(tmp_path):
+    env = make_vec_env("HalfCheetah-v5", n_envs=4, seed=0)
+    model = small_sac_or_td3(FastTD3, env=env)
+    model.learn(80)
+    model.save(tmp_path / "model.zip")
+    # About 40 kB an env (a raw MjData is about 0.7 MB, and SB3 wrote the dict a second time as text: 11 MB here)
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        assert archive.getinfo("data").file_size < 1_000_000
+    loaded = FastTD3.load(tmp_path / "model.zip", env=make_vec_env("HalfCheetah-v5", n_envs=4, seed=1), force_reset=False)
+    assert np.array_equal(loaded.env.envs[0].unwrapped.data.qpos, env.envs[0].unwrapped.data.qpos)
+    # A snapshot in the earlier versions' form (the dict itself) restores as before
+    other = make_vec_env("HalfCheetah-v5", n_envs=4, seed=2)
+    assert env_state.restore_vec_env(other, pickle.loads(zlib.decompress(env_state.snapshot_vec_env(env)))) is None
+    for restored, original in zip(other.envs, env.envs):
+        assert np.array_equal(restored.unwrapped.data.qvel, original.unwrapped.data.qvel)
+        assert restored.get_wrapper_attr("_elapsed_steps") == original.get_wrapper_attr("_elapsed_steps")
 
 
 def small_sac_or_td3(algorithm, env=None, **kwargs):

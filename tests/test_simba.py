@@ -4,13 +4,12 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_fasttd3 import FastSAC, FastTD3
 from sb3_fasttd3.common.simba import HyperLinear, SimbaV2Network, SimNorm, hyper_weights, l2_normalize, make_network
 from sb3_fasttd3.zoo import tuned_hyperparameters
 from tests.test_fasttd3 import assert_same_state, both_algorithms, pendulum
-from tests.test_learning import PENDULUM
+from tests.test_learning import PENDULUM, assert_solves_pendulum
 
 SIMBA = dict(batch_size=64, num_atoms=11, v_min=-100.0, v_max=100.0, learning_starts=20,
              policy_kwargs=dict(net_arch=dict(pi=[32], qf=[32, 32])))  # fmt: skip
@@ -104,21 +103,15 @@ def test_simbav2_trains_compiled():
     assert th.allclose(norms, th.ones_like(norms), atol=1e-5)
 
 
-def assert_solves_pendulum(model) -> None:
-    model.learn(20_000)
-    mean_return, _ = evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=1, seed=100), n_eval_episodes=10)
-    assert mean_return > -250, f"mean return {mean_return:.1f} after 20k transitions"
-
-
 @pytest.mark.slow
 def test_simbav2_learns_pendulum():
     # The entry of hyperparams/fasttd3_simbav2.yml
     entry = tuned_hyperparameters("Pendulum-v1", "simbav2")
     env = make_vec_env("Pendulum-v1", n_envs=entry.n_envs, seed=0)
-    assert_solves_pendulum(FastTD3(entry.policy, env, seed=0, **entry.kwargs))
+    assert_solves_pendulum(FastTD3(entry.policy, env, seed=0, **entry.kwargs), seed=0)
 
 
 @pytest.mark.slow
 def test_simnorm_learns_pendulum():
     kwargs = {**PENDULUM, "policy_kwargs": {**PENDULUM["policy_kwargs"], "simnorm": 8}}
-    assert_solves_pendulum(FastSAC("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=16, seed=0), seed=0, **kwargs))
+    assert_solves_pendulum(FastSAC("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=16, seed=0), seed=0, **kwargs), seed=0)

@@ -7,13 +7,14 @@ Which envs can be snapshotted:
 - SB3's ``DummyVecEnv`` of gymnasium envs: every wrapper's plain attributes (step counters of
   ``TimeLimit``, ``Monitor``'s episode records...), the env's random generator, its plain attributes
   (classic-control states), and for MuJoCo envs the whole ``MjData`` (the simulator's state with its
-  warm start and derived quantities, which the envs' rewards read; about 0.5-2 MB an env).
+  warm start and derived quantities, which the envs' rewards read; about 0.7 MB an env, 40-60 kB compressed).
 
 Other VecEnvs (SubprocVecEnv, EnvPool, MuJoCo Playground) have no snapshot: a resumed run resets them.
 """
 
 import copy
 import pickle
+import zlib
 from typing import Any
 
 import gymnasium as gym
@@ -62,29 +63,39 @@ def _layers(env: gym.Env) -> list[Any]:
     return layers
 
 
-def snapshot_vec_env(env: VecEnv | None) -> dict[str, Any] | None:
-    """:return: A picklable snapshot of the envs' state, or None where the env cannot be snapshotted."""
+def snapshot_vec_env(env: VecEnv | None) -> bytes | None:
+    """
+    :return: A snapshot of the envs' state, pickled and compressed, or None where the env cannot be
+        snapshotted. Bytes rather than the dict itself: SB3 writes a model's dict attributes into its JSON
+        ``data`` file a second time as text, where a raw ``MjData`` (mostly zeros) took four times its bytes
+        (a model of 32 HalfCheetah envs saved 122 MB); compressed, an env's ``MjData`` takes about 40 kB.
+    """
     if isinstance(env, TensorVecEnv):
         try:
-            return {"kind": "tensor", "class": type(env).__name__, "state": env.state_dict()}
+            snapshot = {"kind": "tensor", "class": type(env).__name__, "state": env.state_dict()}
         except NotImplementedError:
             return None
-    if isinstance(env, DummyVecEnv):
-        return {
+    elif isinstance(env, DummyVecEnv):
+        snapshot = {
             "kind": "dummy",
             "layers": [[type(layer).__name__ for layer in _layers(inner)] for inner in env.envs],
             "states": [[_layer_state(layer) for layer in _layers(inner)] for inner in env.envs],
             "buf": {name: copy.deepcopy(getattr(env, name)) for name in ("buf_obs", "buf_dones", "buf_rews", "buf_infos")},
         }
-    return None
+    else:
+        return None
+    return zlib.compress(pickle.dumps(snapshot), 1)
 
 
-def restore_vec_env(env: VecEnv, snapshot: dict[str, Any]) -> str | None:
+def restore_vec_env(env: VecEnv, snapshot: bytes | dict[str, Any]) -> str | None:
     """
     Put the envs back into the state of ``snapshot``.
 
+    :param snapshot: From :func:`snapshot_vec_env` (or the uncompressed dict that earlier versions saved)
     :return: None if restored, else why not (another kind of env, other wrappers, another number of envs)
     """
+    if isinstance(snapshot, bytes):
+        snapshot = pickle.loads(zlib.decompress(snapshot))
     if snapshot["kind"] == "tensor":
         if not isinstance(env, TensorVecEnv) or type(env).__name__ != snapshot["class"]:
             return f"the snapshot is of a {snapshot['class']}, the env is a {type(env).__name__}"

@@ -178,7 +178,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._fasttd3_algorithm = type(self).__name__
         # Set by save() for the file only: the random generators' states and the envs' snapshot
         self._rng_states: dict[str, Any] | None = None
-        self._env_snapshot: dict[str, Any] | None = None
+        self._env_snapshot: bytes | None = None
         # Steps (and episodes) of the current rollout already collected, so that a run saved in a
         # callback during a rollout resumes it where it was (0 between rollouts)
         self._rollout_position = (0, 0)
