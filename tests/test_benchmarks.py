@@ -273,7 +273,7 @@ def test_learning_benchmark_writes_its_csv_logs_and_model(tmp_path):
     rows = [
         line.strip("|").split("|") for line in listing.stdout.splitlines() if line.startswith("| ") and "feature" not in line
     ]
-    running_mean = model.policy.obs_normalizer.normalizers[next(iter(model.policy.obs_normalizer.normalizers))].mean
+    running_mean = next(iter(model.policy.obs_normalizer.normalizers.values())).mean
     assert [int(row[0]) for row in rows] == running_mean.abs().argsort(descending=True)[:2].tolist()
     assert float(rows[0][1]) == pytest.approx(running_mean[int(rows[0][0])].item(), abs=1e-3)
     assert "400 evaluation steps over 2 episodes" in listing.stdout  # Pendulum's episodes last 200 steps

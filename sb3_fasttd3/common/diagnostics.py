@@ -32,10 +32,7 @@ def clip_gradients(parameters: Iterable[th.Tensor], max_norm: float | None) -> t
     :return: The joint L2 norm of the gradients before clipping, a 0-d tensor on their device
     """
     parameters = [p for p in parameters if p.grad is not None]
-    if not parameters:
-        return th.zeros(())
-    grads = [p.grad for p in parameters]
-    norm = th.nn.utils.get_total_norm(grads, foreach=True)
+    norm = th.nn.utils.get_total_norm([p.grad for p in parameters], foreach=True)
     if max_norm is not None:
         th.nn.utils.clip_grads_with_norm_(parameters, max_norm, norm, foreach=True)
     return norm

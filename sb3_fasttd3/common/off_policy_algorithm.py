@@ -469,11 +469,14 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             action_noise.reset(**(dict(indices=finished) if env.num_envs > 1 else {}))
         return step
 
+    def _rewards_in_critic_units(self, rewards: th.Tensor) -> th.Tensor:
+        """:return: ``rewards`` as the critics learn them: scaled by the reward scaler with ``normalize_reward``."""
+        return self.reward_scaler(rewards) if self.normalize_reward else rewards
+
     def _record_episode_values(self, values: th.Tensor, rewards: th.Tensor, ended: th.Tensor) -> None:
         """Add the critic's start values and the realised discounted returns of the episodes that just ended."""
         with th.no_grad():
-            rewards = self.reward_scaler(rewards) if self.normalize_reward else rewards
-            start_values, returns, n_ended = self._episode_values.step(values, rewards, ended)
+            start_values, returns, n_ended = self._episode_values.step(values, self._rewards_in_critic_units(rewards), ended)
         self._train_stats.add_weighted("q_episode_start", start_values, n_ended)
         self._train_stats.add_weighted("discounted_return", returns, n_ended)
 
@@ -580,7 +583,7 @@ class FastOffPolicyAlgorithm(OffPolicyAlgorithm):
             obs = normalize(data.observations, self._network_dtype)
             with th.no_grad():
                 next_obs = normalize(data.next_observations, self._network_dtype)
-                returns = self.reward_scaler(data.rewards) if self.normalize_reward else data.rewards
+                returns = self._rewards_in_critic_units(data.rewards)
                 next_actions, value_shift = self._target_actions(next_obs)
                 if value_shift is not None:
                     returns = returns + data.discounts * value_shift
