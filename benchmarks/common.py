@@ -1,5 +1,6 @@
 """Shared helpers of the benchmarks: machine description and hyperparameters from zoo-format files."""
 
+import csv
 import os
 import platform
 from pathlib import Path
@@ -32,6 +33,15 @@ def machine_info() -> dict[str, Any]:
         "python": platform.python_version(),
         "sb3_fasttd3": sb3_fasttd3.__version__,
     }
+
+
+def write_csv(path: Path, columns: list[str], rows: list[dict[str, Any]]) -> None:
+    """Write ``rows`` with a header, replacing the file (benchmarks rewrite theirs after each row, so that a run
+    stopped early keeps what it measured)."""
+    with open(path, "w", newline="") as file:
+        writer = csv.DictWriter(file, columns)
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def hyperparams_file(algo: str, variant: str = "cpu") -> Path:

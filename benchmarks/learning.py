@@ -17,7 +17,6 @@ and writes the files; ``transitions`` counts those of all ranks.
 """
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -35,7 +34,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import load_hyperparams, machine_info, to_constructor_kwargs
+from common import load_hyperparams, machine_info, to_constructor_kwargs, write_csv
 
 from sb3_fasttd3.common.distributed import is_main_process, launched_ranks
 from sb3_fasttd3.zoo import algorithm_classes, backend_task, make_backend_env
@@ -77,10 +76,7 @@ class WallClockEvaluation(BaseCallback):
             # The training statistics (train/...) since the last evaluation, on the same clock
             self.model.logger.record("time/training_seconds", row["wall_clock_s"])
             self.model.dump_logs()
-        with open(self.csv_path, "w", newline="") as file:
-            writer = csv.DictWriter(file, COLUMNS)
-            writer.writeheader()
-            writer.writerows(self.rows)
+        write_csv(self.csv_path, COLUMNS, self.rows)
 
     def _on_training_start(self) -> None:
         self.start = time.perf_counter()

@@ -17,7 +17,6 @@ GPU machine (``benchmarks/gpu/train_playground_t1.sh``).
 """
 
 import argparse
-import csv
 import json
 import platform
 import sys
@@ -28,6 +27,9 @@ import numpy as np
 import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import write_csv
 
 import sb3_fasttd3
 from sb3_fasttd3 import FastTD3
@@ -63,10 +65,7 @@ class BudgetLog(BaseCallback):
         }
         self.rows.append(row)
         print(json.dumps(row), flush=True)
-        with open(self.csv_path, "w", newline="") as file:
-            writer = csv.DictWriter(file, COLUMNS)
-            writer.writeheader()
-            writer.writerows(self.rows)
+        write_csv(self.csv_path, COLUMNS, self.rows)
 
     def _on_step(self) -> bool:
         elapsed = time.perf_counter() - self.start

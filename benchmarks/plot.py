@@ -69,6 +69,7 @@ LABELS = {
     "fasttd3-ls10k": "FastTD3, learning_starts=10000 (fp32 machine)",
     "fasttd3-ls10k-n3": "FastTD3, learning_starts=10000, 3-step returns (fp32 machine)",
     "fasttd3-ls10k-tpn02": "FastTD3, learning_starts=10000, target policy noise 0.2 (fp32 machine)",
+    "fasttd3-tpn02": "FastTD3, target policy noise 0.2 (fp32 machine)",
     "fastsac": "FastSAC",
     "td3": "SB3 TD3",
     "sac": "SB3 SAC",

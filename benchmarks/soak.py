@@ -12,7 +12,6 @@ and a plot.
 """
 
 import argparse
-import csv
 import json
 import sys
 import tempfile
@@ -26,7 +25,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import load_hyperparams, machine_info, to_constructor_kwargs
+from common import load_hyperparams, machine_info, to_constructor_kwargs, write_csv
 
 from sb3_fasttd3.zoo import algorithm_classes
 
@@ -146,10 +145,7 @@ def main() -> None:
         recorder = SoakRecorder(args.minutes * 60, args.interval, args.save_every, Path(folder))
         model.learn(10**12, callback=recorder)
     rows = recorder.rows
-    with open(args.out / f"{name}.csv", "w", newline="") as file:
-        writer = csv.DictWriter(file, COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(args.out / f"{name}.csv", COLUMNS, rows)
     summary = {
         "command": " ".join(["python", *sys.argv]),
         "hyperparams_entry": entry,

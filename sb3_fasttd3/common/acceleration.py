@@ -80,7 +80,9 @@ def _backward_compiled_with_forward() -> contextlib.AbstractContextManager:
     that every compilation error surfaces inside the compiled call (where it is caught) and not in
     ``loss.backward()``.
     """
-    config = th._functorch.config
+    # Imported here: ``torch._functorch.config`` is loaded by torch.compile's first use, not by ``import torch``
+    from torch._functorch import config
+
     if "force_non_lazy_backward_lowering" not in getattr(config, "_config", {}):  # pragma: no cover - older torch
         return contextlib.nullcontext()
     return config.patch(force_non_lazy_backward_lowering=True)
