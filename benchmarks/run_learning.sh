@@ -118,12 +118,11 @@ reliability() {
         lane fp32 HalfCheetah-v5 $seed learning_starts=null &
         wait
     done
-    # Hopper and Walker2d: learning_starts=10000, then with 3-step returns (n3) or TD3's target policy noise (tpn02);
-    # Walker2d with the 0.001 its entry had then
+    # Hopper and Walker2d: learning_starts=10000, then with 3-step returns (n3) or TD3's target policy noise (tpn02)
     lane ls10k Hopper-v5 0 learning_starts=10000 & lane ls10k Hopper-v5 1 learning_starts=10000 & wait
-    lane ls10k Walker2d-v5 0 learning_starts=10000 target_policy_noise=0.001 & lane ls10k-n3 Hopper-v5 0 learning_starts=10000 n_steps=3 & wait
+    lane ls10k Walker2d-v5 0 learning_starts=10000 & lane ls10k-n3 Hopper-v5 0 learning_starts=10000 n_steps=3 & wait
     lane ls10k-n3 Hopper-v5 1 learning_starts=10000 n_steps=3 & lane ls10k-tpn02 Hopper-v5 0 learning_starts=10000 target_policy_noise=0.2 & wait
-    lane ls10k-n3 Walker2d-v5 0 learning_starts=10000 n_steps=3 target_policy_noise=0.001 & lane ls10k-tpn02 Hopper-v5 1 learning_starts=10000 target_policy_noise=0.2 & wait
+    lane ls10k-n3 Walker2d-v5 0 learning_starts=10000 n_steps=3 & lane ls10k-tpn02 Hopper-v5 1 learning_starts=10000 target_policy_noise=0.2 & wait
     # The stalled HalfCheetah seeds again, saved, for benchmarks/normalizer_features.py (which features drifted)
     for seed in 2 7; do
         python benchmarks/learning.py --algo fasttd3 --env HalfCheetah-v5 --seed $seed --budget-seconds 600 --eval-every 60 \
@@ -139,11 +138,12 @@ reliability() {
             --threads 1 --out "benchmarks/results/$env/fasttd3-${label}_seed$seed.csv" \
             --log-dir "benchmarks/results/$env/diagnostics/${label}_seed$seed" ${1:+--set "$@"}
     }
-    long fp32 Hopper-v5 0 & long fp32 Walker2d-v5 0 target_policy_noise=0.001 & wait
+    long fp32 Hopper-v5 0 & long fp32 Walker2d-v5 0 & wait
     # Walker2d falls back after leaving the plateau, its deterministic policy far below its noisy one: TD3's target
-    # policy smoothing (0.2, against the entry's 0.001 before it adopted 0.2), beside the entry's seed 1, and on Hopper
-    long tpn02 Walker2d-v5 0 target_policy_noise=0.2 & long fp32 Walker2d-v5 1 target_policy_noise=0.001 & wait
+    # policy smoothing (0.2, against the entry's 0.001) beside the entry, seeds 0-2, and on Hopper (tried, not adopted)
+    long tpn02 Walker2d-v5 0 target_policy_noise=0.2 & long fp32 Walker2d-v5 1 & wait
     long tpn02 Walker2d-v5 1 target_policy_noise=0.2 & long tpn02 Hopper-v5 0 target_policy_noise=0.2 & wait
+    long tpn02 Walker2d-v5 2 target_policy_noise=0.2 & long fp32 Walker2d-v5 2 & wait
 }
 case "${1:-all}" in
     lane1) lane1 ;;

@@ -46,17 +46,14 @@ HalfCheetah-v5:
   v_min: -250.0
   v_max: 1250.0
 
-# TD3's target policy smoothing (0.2 instead of 0.001): once past the plateau, the deterministic policy without it
-# kept falling at once (evaluations of 130 between ones above 3000) as its actions saturated. fp32 machine,
-# 1800 s, seeds 0 / 1: 3549 / 3428 at 1800 s against 1522 / 3036, lowest evaluation after first passing 2000
-# 845 / 1153 against 130 / 131; both passed 2000 as early (1200 / 900 s against 1140 / 900 s). Not for Hopper
-# (seed 0 stayed on the plateau: 606 at 1800 s against 3285). benchmarks/README.md, "Target policy smoothing".
-# Without it, on the AMX machine, 600 s: seed 0 3048 (126k transitions); seed 1 stuck at about 450.
+# TD3's target policy smoothing (target_policy_noise=0.2) tried against the falls after the plateau, not adopted:
+# fp32 machine, 1800 s, seeds 0-2: 3549 / 3428 / 2026 against 1522 / 3036 / 4020, as many falls below 1000 after
+# passing 2000 (6 of 37 evaluations against 7 of 40); benchmarks/README.md, "Target policy smoothing".
+# AMX machine, 600 s: seed 0 3048 (126k transitions); seed 1 stuck at about 450.
 # With 2 steps of 2048: 1583 at 600 s (seed 0); with 8 envs and 2 steps of 512: 1076 / 2242 (seeds 0 / 1).
 # SB3 TD3 (zoo): best 1246 in 1800 s
 Walker2d-v5:
   <<: *mujoco-cpu
-  target_policy_noise: 0.2
   v_min: -100.0
   v_max: 600.0
 
