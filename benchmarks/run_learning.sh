@@ -98,10 +98,10 @@ simbav2_against_mlp() {
 # started at 0 (init0, rejected), and 10000 random transitions before learning (ls10k, now the entry's), paired
 # seed by seed.
 reliability() {
-    lane() {  # label env seed [key=value...]
+    lane() {  # label env seed [key=value...]; 600 s unless budget=... is set for the call
         local label=$1 env=$2 seed=$3
         shift 3
-        python benchmarks/learning.py --algo fasttd3 --env "$env" --seed "$seed" --budget-seconds 600 --eval-every 60 \
+        python benchmarks/learning.py --algo fasttd3 --env "$env" --seed "$seed" --budget-seconds "${budget:-600}" --eval-every 60 \
             --threads 1 --out "benchmarks/results/$env/fasttd3-${label}_seed$seed.csv" \
             --log-dir "benchmarks/results/$env/diagnostics/${label}_seed$seed" ${1:+--set "$@"}
     }
@@ -131,13 +131,7 @@ reliability() {
     done
     wait
     # The shipped Hopper and Walker2d entries for 1800 s: do they leave the plateau with about 3x the updates?
-    long() {  # label env seed [key=value...]
-        local label=$1 env=$2 seed=$3
-        shift 3
-        python benchmarks/learning.py --algo fasttd3 --env "$env" --seed "$seed" --budget-seconds 1800 --eval-every 60 \
-            --threads 1 --out "benchmarks/results/$env/fasttd3-${label}_seed$seed.csv" \
-            --log-dir "benchmarks/results/$env/diagnostics/${label}_seed$seed" ${1:+--set "$@"}
-    }
+    long() { budget=1800 lane "$@"; }
     long fp32 Hopper-v5 0 & long fp32 Walker2d-v5 0 & wait
     # Walker2d falls back after leaving the plateau, its deterministic policy far below its noisy one: TD3's target
     # policy smoothing (0.2, against the entry's 0.001) beside the entry, seeds 0-2, and on Hopper (tried, not adopted)

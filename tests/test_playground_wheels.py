@@ -17,6 +17,13 @@ SCRIPT = ROOT / "benchmarks" / "gpu" / "prepare_wheels.sh"
 IMAGE = ("torch", "jax", "jaxlib", "flax", "optax", "numpy", "PyYAML", "tensorboard")
 
 
+def image_environment() -> dict[str, str]:
+    """Marker values of the GPU image (Python 3.12 on Linux), for evaluating requirements' markers."""
+    from packaging.markers import default_environment
+
+    return dict(default_environment(), python_version="3.12", python_full_version="3.12.3")
+
+
 def normalize(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
@@ -38,10 +45,9 @@ def listed_wheels() -> dict[str, str]:
 
 def image_closure() -> set[str]:
     """The image's packages and what they require, as installed here (Python 3.12 markers)."""
-    from packaging.markers import default_environment
     from packaging.requirements import Requirement
 
-    environment = dict(default_environment(), python_version="3.12", python_full_version="3.12.3")
+    environment = image_environment()
     seen: set[str] = set()
     stack = [(name, {""}) for name in IMAGE]
     while stack:
@@ -63,10 +69,9 @@ def image_closure() -> set[str]:
 
 def conflicts(requirements: dict[str, list[str]], pins: dict[str, str]) -> list[str]:
     """The requirements (``name -> requirement strings``, Python 3.12 on Linux) that a pinned version fails."""
-    from packaging.markers import default_environment
     from packaging.requirements import Requirement
 
-    environment = dict(default_environment(), python_version="3.12", python_full_version="3.12.3", extra="")
+    environment = dict(image_environment(), extra="")
     failed = []
     for name, texts in requirements.items():
         for text in texts:
@@ -129,8 +134,9 @@ def test_the_wheel_list_is_what_playground_t1_imports_beyond_the_image():
     assert needed == set(listed), f"missing: {sorted(needed - set(listed))}, not needed: {sorted(set(listed) - needed)}"
     # The pins agree with each other where this environment knows the pinned release's requirements (an installed
     # version other than the pin, as a newer release on the index, tells nothing of what the pin requires)
+    installed = {name: distribution(name) for name in listed}
     pinned_requirements = {
-        name: distribution(name).requires or [] for name, version in listed.items() if distribution(name).version == version
+        name: installed[name].requires or [] for name, version in listed.items() if installed[name].version == version
     }
     assert conflicts(pinned_requirements, listed) == []
 
@@ -146,7 +152,8 @@ def test_prepare_downloads_the_list_under_64_mib(tmp_path):
     result = subprocess.run(["bash", str(SCRIPT), str(dest)], capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-3000:]
     wheels = sorted(dest.glob("*.whl"))
-    assert {normalize(path.name.split("-")[0]) for path in wheels} == set(listed_wheels())
+    listed = listed_wheels()
+    assert {normalize(path.name.split("-")[0]) for path in wheels} == set(listed)
     # Pure Python, or built for CPython 3.12 (or any Python 3, as glfw) on manylinux x86-64
     for path in wheels:
         pure = path.name.endswith("-none-any.whl")
@@ -156,7 +163,6 @@ def test_prepare_downloads_the_list_under_64_mib(tmp_path):
             or ("-py2.py3-none-manylinux" in path.name)
         ), path.name
     # The downloaded releases' own requirements on each other hold for the pinned versions
-    listed = listed_wheels()
     assert conflicts({path.name: wheel_requirements(path) for path in wheels}, listed) == []
     assert (dest / "mujoco_menagerie" / "booster_t1" / "t1.xml").is_file()
     size = sum(path.stat().st_size for path in dest.rglob("*") if path.is_file())
