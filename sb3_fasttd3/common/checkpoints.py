@@ -1,20 +1,33 @@
-"""Checkpoints that are never left half-written, and the checks a file passes before it is loaded."""
+"""
+Checkpoints that are never left half-written, the checks a file passes before it is loaded, and what an
+exact resume saves and restores besides SB3's attributes (random generators, envs' snapshot).
+"""
 
 import contextlib
+import io
 import json
 import os
 import pathlib
+import pickle
 import random
 import tempfile
+import warnings
 import zipfile
-from collections.abc import Iterator
-from typing import Any
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.save_util import json_to_data
+from stable_baselines3.common.type_aliases import GymEnv
 
+from sb3_fasttd3.common.acceleration import CompiledFunction
+from sb3_fasttd3.common.buffers import DeviceReplayBuffer, observation_shapes
+from sb3_fasttd3.common.env_state import restore_vec_env, snapshot_vec_env
+from sb3_fasttd3.common.utils import to_device
+from sb3_fasttd3.common.vec_env import to_numpy
 from sb3_fasttd3.version import __version__
 
 #: Version of the layout of saved models; a checkpoint with another one is refused at load time.
@@ -164,3 +177,173 @@ def check_checkpoint(
                     f"{path} was trained with the {what} space {saved}, but the env it is loaded with has {space}: "
                     f"pass an env with the checkpoint's spaces, or load it without an env to use it for prediction"
                 )
+
+
+def write_atomically(path: str | pathlib.Path | Any, suffix: str, write: Callable[[Any], None]) -> str | None:
+    """
+    :param path: Where to write: a path (written through :func:`atomic_file`) or an open file (written as it is)
+    :param suffix: The file's suffix, added to a path that has none (``"zip"``, ``"pkl"``)
+    :param write: Writes the file, given the path or open file to write to (SB3's ``save``, ``save_replay_buffer``)
+    :return: The path of the file written, or None for an open file
+    """
+    if not isinstance(path, (str, pathlib.Path)):
+        write(path)
+        return None
+    with atomic_file(path, suffix) as temporary:
+        write(temporary)
+    return str(final_path(path, suffix))
+
+
+@contextlib.contextmanager
+def resume_state_attached(model: Any) -> Iterator[None]:
+    """
+    Within the block, ``model`` carries what an exact resume needs besides SB3's saved attributes: the random
+    generators' states and the envs' snapshot (where they have one), as attributes that ``model.save`` writes;
+    device observations of tensor-step envs are moved to the host, as SB3 keeps numpy observations.
+    """
+    model._rng_states = capture_rng_states(model.device)
+    model._env_snapshot = snapshot_vec_env(model.env)
+    if model._last_obs is not None:
+        model._last_obs = to_numpy(to_device(model._last_obs, model.device))
+    try:
+        yield
+    finally:
+        model._rng_states = model._env_snapshot = None
+
+
+def restore_resume_state(model: Any, force_reset: bool) -> None:
+    """
+    Put a model just loaded back where it was saved: the random generators' states, and with ``force_reset=False``
+    the envs' state from their snapshot (or, where there is none or it does not fit, a warning that the envs start
+    new episodes at the next ``learn()``).
+    """
+    if model._rng_states is not None:
+        restore_rng_states(model._rng_states)
+    if model.env is not None and not force_reset:
+        problem = "it was saved without one" if model._env_snapshot is None else None
+        problem = problem or restore_vec_env(model.env, model._env_snapshot)
+        if problem is not None:
+            # The saved last observation does not match the envs' state: they start new episodes instead
+            model._last_obs = None
+            warnings.warn(
+                f"The envs' state could not be restored ({problem}): they are reset at the next learn() "
+                "(new episodes; the learning state is restored exactly)"
+            )
+    model._rng_states = model._env_snapshot = None
+
+
+@contextlib.contextmanager
+def replay_buffer_file(path: Any) -> Iterator[None]:
+    """Within the block, an error of unpickling ``path`` is raised as a :class:`CheckpointError` saying what it is."""
+    try:
+        yield
+    except (pickle.UnpicklingError, EOFError, ValueError, AttributeError, IndexError) as error:
+        raise CheckpointError(
+            f"{path} is not a replay buffer saved by save_replay_buffer(), or it is truncated or damaged "
+            f"({type(error).__name__}: {error})"
+        ) from error
+
+
+def check_replay_buffer(buffer: Any, path: Any, n_envs: int, observation_space: spaces.Space) -> None:
+    """
+    :raises CheckpointError: If the buffer loaded from ``path`` is not a ``DeviceReplayBuffer`` of ``n_envs`` envs
+        with observations of ``observation_space``'s shapes
+    """
+    if not isinstance(buffer, DeviceReplayBuffer):
+        raise CheckpointError(f"{path} holds a {type(buffer).__name__}, not a DeviceReplayBuffer saved by this package")
+    if buffer.n_envs != n_envs or buffer.obs_shapes != observation_shapes(observation_space):
+        raise CheckpointError(
+            f"The replay buffer was saved for {buffer.n_envs} envs with observations {buffer.obs_shapes}, "
+            f"but this model has {n_envs} envs with {observation_shapes(observation_space)}"
+        )
+
+
+SelfCheckpointing = TypeVar("SelfCheckpointing", bound="Checkpointing")
+
+
+class Checkpointing:
+    """
+    SB3's ``save``, ``load``, ``save_replay_buffer`` and ``load_replay_buffer`` for the algorithms of this package
+    (a mixin of :class:`~sb3_fasttd3.common.off_policy_algorithm.FastOffPolicyAlgorithm`): files written atomically,
+    checked before they are loaded, carrying what an exact resume needs, and written by rank 0 alone in a
+    distributed run. The algorithm lists in ``_runtime_attributes`` what it rebuilds instead of saving.
+    """
+
+    def _excluded_save_params(self) -> list[str]:
+        excluded = [*super()._excluded_save_params(), *self._runtime_attributes]
+        excluded += [name for name, value in vars(self).items() if isinstance(value, CompiledFunction)]
+        # Tensor-step envs leave device tensors there, which must not be pickled
+        last_obs = self._last_obs
+        if isinstance(last_obs, th.Tensor) or (
+            isinstance(last_obs, dict) and any(isinstance(v, th.Tensor) for v in last_obs.values())
+        ):
+            excluded.append("_last_obs")
+        return excluded
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        SB3's ``save``, plus what an exact resume needs (the random generators' states, the envs' snapshot where
+        they have one, the position in the current rollout), written to a temporary file renamed into place: a
+        crash or Ctrl-C during a save leaves the previous file intact. In a distributed run only rank 0 writes
+        (the others return at once: the ranks hold the same model).
+        """
+        if not self._ranks.is_main:
+            return
+        save = super().save
+        with resume_state_attached(self):
+            written = write_atomically(path, "zip", lambda file: save(file, exclude, include))
+        self._last_checkpoint = written or self._last_checkpoint
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """
+        SB3's ``save_replay_buffer``, written to a temporary file renamed into place (never half-written). In a
+        distributed run only rank 0 writes: its own buffer (each rank holds its own envs' transitions).
+        """
+        if self._ranks.is_main:
+            write_atomically(path, "pkl", super().save_replay_buffer)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfCheckpointing],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs,
+    ) -> SelfCheckpointing:
+        """
+        SB3's ``load``, after checking the file (a checkpoint of this algorithm in this package's format, for the
+        env's spaces). With ``force_reset=False`` and an env that was snapshotted at save time, the envs are put
+        back into their saved state, so that ``learn(n, reset_num_timesteps=False)`` continues the saved run
+        exactly on CPU; the random generators' states are restored too.
+
+        A loaded model trains data-parallel when it is loaded under a launch of several ranks, whatever the run
+        that saved it (``distributed="auto"``; pass ``distributed=...`` to decide otherwise).
+        """
+        kwargs.setdefault("distributed", "auto")
+        wrapped_env = cls._wrap_env(maybe_make_env(env, 0), 0) if env is not None else None
+        spaces_of = (None, None) if wrapped_env is None else (wrapped_env.observation_space, wrapped_env.action_space)
+        check_checkpoint(path, cls.__name__, *spaces_of)
+        model = super().load(path, wrapped_env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        restore_resume_state(model, force_reset)
+        return model
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """
+        Load a replay buffer saved with ``save_replay_buffer`` (on any device) onto this model's device.
+
+        :param path: Path to the pickled replay buffer
+        :param truncate_last_traj: Unused (only meaningful for ``HerReplayBuffer``)
+        :raises CheckpointError: For a file that is not a replay buffer, a truncated one, or one of another model
+        """
+        with replay_buffer_file(path):
+            super().load_replay_buffer(path, truncate_last_traj)
+        check_replay_buffer(self.replay_buffer, path, self.n_envs, self.observation_space)
+        self.replay_buffer.to(self.device)

@@ -11,11 +11,13 @@ Launched with ``torchrun``: the algorithms initialise the process group from its
 
 import datetime
 import os
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, TypeVar
 
 import torch as th
 import torch.distributed as dist
+from stable_baselines3.common.logger import Logger
 
 from sb3_fasttd3.common.normalization import Moments
 
@@ -86,6 +88,41 @@ def init_process_group_from_torchrun(device: th.device, timeout_s: float | None 
     dist.init_process_group(backend, timeout=datetime.timedelta(seconds=timeout_s))
 
 
+class SingleProcess:
+    """
+    The one process of a run that is not data-parallel, with :class:`DataParallel`'s interface: the
+    algorithms ask their ranks (``model._ranks``) to merge, average or gather, and a single process
+    answers with its own values, without a collective or a host transfer.
+    """
+
+    rank = 0
+    world_size = 1
+    is_main = True
+
+    def broadcast_(self, tensors: Iterable[th.Tensor]) -> None:
+        """Nothing to broadcast: this process's values are the model's."""
+
+    def average_gradients(self, parameters: Sequence[th.Tensor]) -> None:
+        """Nothing to average: the gradients are this process's."""
+
+    def merge_moments(self, moments: dict[str, Moments], values: th.Tensor) -> tuple[dict[str, Moments], th.Tensor]:
+        """:return: ``moments`` and ``values`` as one rank's (``values`` with a leading dimension of 1)."""
+        return moments, values.unsqueeze(0)
+
+    def merge_step(
+        self, moments: dict[str, Moments], maxima: th.Tensor, n_finished: int
+    ) -> tuple[dict[str, Moments], th.Tensor, int]:
+        """:return: This process's step statistics, unchanged (see :meth:`DataParallel.merge_step`)."""
+        return moments, maxima, n_finished
+
+    def gather_episodes(self, ep_info_buffer: deque, ep_success_buffer: deque, window: int) -> tuple[deque, deque]:
+        """:return: This process's episode buffers, unchanged."""
+        return ep_info_buffer, ep_success_buffer
+
+    def record(self, logger: Logger, num_timesteps: int) -> None:
+        """Nothing to log about ranks."""
+
+
 class DataParallel:
     """
     The ranks of the default process group training one model together.
@@ -101,20 +138,20 @@ class DataParallel:
         self.backend = dist.get_backend()
 
     @classmethod
-    def detect(cls, distributed: bool | str, device: th.device) -> "DataParallel | None":
+    def detect(cls, distributed: bool | str, device: th.device) -> "DataParallel | SingleProcess":
         """
         :param distributed: ``"auto"``: train data-parallel in an initialised process group of several ranks, or
             in one initialised here from torchrun's environment (``WORLD_SIZE`` > 1); ``True``: the same, but
             fail without one; ``False``: a single-process run even inside a process group
         :param device: The training device of this rank (picks NCCL or gloo when the group is initialised here)
-        :return: The data-parallel group, or ``None`` for a single-process run
+        :return: The data-parallel group, or :class:`SingleProcess` for a single-process run
         """
         if distributed is False:
-            return None
+            return SingleProcess()
         if not dist.is_available():
             if distributed is True:
                 raise ValueError("distributed=True, but this PyTorch build has no torch.distributed")
-            return None
+            return SingleProcess()
         if device.type == "cuda" and device.index is not None:
             # NCCL's collectives of objects use the current device: this rank's own
             th.cuda.set_device(device)
@@ -126,7 +163,7 @@ class DataParallel:
                     "distributed=True needs several ranks: launch with torchrun --nproc_per_node=N, or initialise "
                     "a process group (torch.distributed.init_process_group) of more than one rank first"
                 )
-            return None
+            return SingleProcess()
         return cls()
 
     @property
@@ -180,6 +217,8 @@ class DataParallel:
         :return: The moments of all ranks' batches together, and every rank's ``values`` ``(world_size, n)``:
             the same, to the bit, on every rank (each computes them from the same gathered numbers)
         """
+        if not moments and values.numel() == 0:
+            return {}, values.new_zeros(self.world_size, 0)
         parts = [values.double().reshape(-1)]
         for part in moments.values():
             parts += [part.count.reshape(1), part.mean.double().reshape(-1), part.var.double().reshape(-1)]
@@ -194,8 +233,41 @@ class DataParallel:
             offset += 1 + 2 * size
         return merged, rows[:, : values.numel()].to(values.dtype)
 
+    def merge_step(
+        self, moments: dict[str, Moments], maxima: th.Tensor, n_finished: int
+    ) -> tuple[dict[str, Moments], th.Tensor, int]:
+        """
+        A rollout step's statistics over all ranks, in one all-gather.
+
+        :param moments: This rank's moments of the step's values, by name (as :meth:`merge_moments`)
+        :param maxima: Values whose maximum over the ranks is wanted, 1-d
+        :param n_finished: The number of this rank's episodes that ended at this step
+        :return: The merged moments, the maxima over the ranks, and the number of episodes that ended on all
+            ranks (so that every rank dumps its logs, which gathers the ranks' episode statistics, at the same step)
+        """
+        values = th.cat([maxima.float(), th.full((1,), float(n_finished), device=maxima.device)])
+        moments, gathered = self.merge_moments(moments, values)
+        return moments, gathered[:, :-1].max(dim=0).values, int(gathered[:, -1].sum())
+
     def all_gather_objects(self, value: Any) -> list[Any]:
         """:return: Every rank's ``value`` (any picklable object), in rank order."""
         gathered: list[Any] = [None] * self.world_size
         self._collective("gathering episode statistics", lambda: dist.all_gather_object(gathered, value))
         return gathered
+
+    def gather_episodes(self, ep_info_buffer: deque, ep_success_buffer: deque, window: int) -> tuple[deque, deque]:
+        """
+        :param ep_info_buffer: This rank's SB3 episode-information buffer
+        :param ep_success_buffer: This rank's SB3 episode-success buffer
+        :param window: The episodes a rank's buffers keep (``stats_window_size``)
+        :return: The episode buffers of all ranks together, each keeping ``window`` episodes per rank
+        """
+        gathered = self.all_gather_objects((list(ep_info_buffer), list(ep_success_buffer)))
+        infos = deque((info for infos, _ in gathered for info in infos), maxlen=window * self.world_size)
+        successes = deque((success for _, successes in gathered for success in successes), maxlen=window * self.world_size)
+        return infos, successes
+
+    def record(self, logger: Logger, num_timesteps: int) -> None:
+        """Log the number of ranks and the transitions collected by all of them."""
+        logger.record("time/ranks", self.world_size)
+        logger.record("time/total_timesteps_all_ranks", num_timesteps * self.world_size)

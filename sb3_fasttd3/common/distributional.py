@@ -1,6 +1,8 @@
-"""Categorical (C51) value distributions: fixed support, projection and expectation."""
+"""Categorical (C51) value distributions: support, projection, expectation, and the twin critics' loss."""
 
 import torch as th
+
+from sb3_fasttd3.common.utils import weighted_mean
 
 
 def make_support(
@@ -39,6 +41,7 @@ def categorical_projection(
     rewards: th.Tensor,
     discounts: th.Tensor,
     support: th.Tensor,
+    source_support: th.Tensor | None = None,
 ) -> th.Tensor:
     """
     Project the shifted distributions ``rewards + discounts * z`` back onto the support
@@ -55,15 +58,18 @@ def categorical_projection(
         (e.g. one row per twin critic)
     :param rewards: (n-step) returns, shape ``(batch,)``
     :param discounts: Bootstrap discounts ``gamma^k * (1 - terminated)``, shape ``(batch,)``
-    :param support: Atoms, shape ``(num_atoms,)``
+    :param support: Atoms projected onto, evenly spaced, shape ``(num_atoms,)``
+    :param source_support: Atoms of ``probs`` when they are not ``support``'s (a fitted support's target critics,
+        which follow the critics' support by Polyak averaging), shape ``(num_atoms,)``, any spacing
     :return: Projected probabilities, same shape as ``probs``
     """
     num_atoms = support.shape[0]
     v_min, v_max = support[0], support[-1]
     delta_z = (v_max - v_min) / (num_atoms - 1)
+    source_support = support if source_support is None else source_support
 
     # Shifted atoms and their fractional position on the support: (batch, num_atoms)
-    target_z = (rewards.unsqueeze(-1) + discounts.unsqueeze(-1) * support).clamp(v_min, v_max)
+    target_z = (rewards.unsqueeze(-1) + discounts.unsqueeze(-1) * source_support).clamp(v_min, v_max)
     # Clamped again because rounding can put ``position`` a hair outside [0, num_atoms - 1]
     position = ((target_z - v_min) / delta_z).clamp(0, num_atoms - 1)
     lower = position.floor().clamp(0, num_atoms - 2)
@@ -101,3 +107,84 @@ def gaussian_logits(support: th.Tensor, centre: float, std: float) -> th.Tensor:
     """
     centre = min(max(centre, support[0].item()), support[-1].item())
     return (-0.5 * ((support - centre) / std) ** 2).clamp(min=-20.0).log_softmax(dim=-1)
+
+
+def twin_categorical_loss(
+    log_probs: th.Tensor,
+    next_probs: th.Tensor,
+    returns: th.Tensor,
+    discounts: th.Tensor,
+    support: th.Tensor,
+    next_support: th.Tensor,
+    weights: th.Tensor,
+    use_cdq: bool = True,
+) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+    """
+    The C51 loss of twin critics: the cross-entropy of each critic's distribution at ``(s, a)`` against the
+    target distribution, the target critics' distributions at ``(s', a')`` shifted to ``returns + discounts * z``
+    and projected onto the support. With clipped double Q, per sample the projected distribution of the twin
+    with the smaller expectation is the target of both (expectations taken in value space, over ``support``).
+
+    :param log_probs: The critics' log-probabilities at ``(s, a)``, ``(n_critics, batch, num_atoms)``
+    :param next_probs: The target critics' probabilities at ``(s', a')`` (no gradient), ``(n_critics, batch, num_atoms)``
+    :param returns: The (n-step) returns in the critics' units, including any shift of the target's values
+        before discounting (SAC's entropy bonus), ``(batch,)``
+    :param discounts: Bootstrap discounts ``gamma^k * (1 - terminated)``, ``(batch,)``
+    :param support: The critics' atoms, ``(num_atoms,)``
+    :param next_support: The target critics' atoms, ``(num_atoms,)``: the critics' for a fixed support; a fitted
+        support's, which follow the critics' by Polyak averaging, differ from them while the support moves
+    :param weights: Per-sample weights (0 for samples to ignore), ``(batch,)``
+    :param use_cdq: Clipped double Q (else each twin bootstraps from its own target)
+    :return: The loss (summed over twins, weighted mean over the batch), and statistics: the mean expected Q,
+        and the shares of the target mass that fell below and above the support (clipped to its ends: a support
+        too small for the task's returns shows there)
+    """
+    with th.no_grad():
+        target = categorical_projection(next_probs, returns, discounts, support, next_support)
+        if use_cdq:
+            target = pessimistic_distribution(target, support)
+    cross_entropy = -(target * log_probs).sum(dim=-1).sum(dim=0)  # [batch], summed over twins
+    loss = weighted_mean(cross_entropy, weights)
+    with th.no_grad():
+        shifted = returns.unsqueeze(-1) + discounts.unsqueeze(-1) * next_support  # [batch, atoms]
+        statistics = {
+            "q_mean": weighted_mean(expectation(log_probs.exp(), support).mean(dim=0), weights),
+            "target_mass_below_support": weighted_mean((next_probs * (shifted < support[0])).sum(-1).mean(0), weights),
+            "target_mass_above_support": weighted_mean((next_probs * (shifted > support[-1])).sum(-1).mean(0), weights),
+        }
+    return loss, statistics
+
+
+def fitted_support_bounds(reward_range: th.Tensor, gamma: float, scale: th.Tensor | float = 1.0) -> th.Tensor:
+    """
+    The support that holds every discounted return of the rewards seen: ``[r_min / (1 - gamma), r_max / (1 - gamma)]``
+    with ``r_min <= 0 <= r_max`` the smallest and largest rewards seen (bounded by 0, the value after a termination).
+    Any target ``r + gamma * z`` of a reward in that range and an atom ``z`` of the support lies in it again, so no
+    target mass is clipped; a new extreme reward widens it.
+
+    :param reward_range: The smallest and largest rewards seen, each bounded by 0, ``(2,)``
+    :param gamma: Discount factor
+    :param scale: The factor rewards are multiplied by before the critics learn them (``normalize_reward``)
+    :return: ``(v_min, v_max)``, ``(2,)``; ``(-1, 1)`` while every reward seen is 0
+    """
+    bounds = reward_range * scale / (1.0 - gamma)
+    empty = (bounds[1] - bounds[0]) <= 0
+    return th.where(empty, th.linspace(-1.0, 1.0, 2, device=bounds.device), bounds)
+
+
+def fit_support_(support: th.Tensor, target_support: th.Tensor, bounds: th.Tensor, untrained: bool) -> None:
+    """
+    Set the critics' atoms to ``num_atoms`` evenly spaced values from ``bounds[0]`` to ``bounds[1]``, in place and on
+    the device. The target critics' atoms then follow them by Polyak averaging, as their weights follow the critics'
+    (their distributions are projected from their own atoms onto the critics'); ``untrained`` critics have no values
+    to keep, and their targets take the new atoms at once.
+
+    :param support: The critics' atoms, ``(num_atoms,)``
+    :param target_support: The target critics' atoms, ``(num_atoms,)``
+    :param bounds: ``(v_min, v_max)``, ``(2,)`` (:func:`fitted_support_bounds`)
+    :param untrained: Whether the critics have made no gradient step yet
+    """
+    positions = th.linspace(0.0, 1.0, support.shape[0], device=support.device)
+    support.copy_(bounds[0] + (bounds[1] - bounds[0]) * positions)
+    if untrained:
+        target_support.copy_(support)

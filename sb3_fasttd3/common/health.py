@@ -6,8 +6,11 @@ from torch import nn
 #: Updates between two reads of the device-side record (besides every log dump and the end of ``learn``)
 CHECK_INTERVAL = 1000
 #: Share of the critic targets' mass clipped at one end of the support (mean since the last log dump)
-#: beyond which training stops: the support is far too small for the task's returns
+#: beyond which training stops with ``strict_support=True``: the support is far too small for the task's returns
 SUPPORT_CLIPPED_LIMIT = 0.9
+#: Share of the critic targets' mass clipped at the support's ends over a logging window beyond which
+#: training warns (once per model)
+SUPPORT_CLIPPED_WARNING = 0.1
 
 
 class TrainingDivergedError(RuntimeError):

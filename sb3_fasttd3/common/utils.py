@@ -4,11 +4,12 @@ import contextlib
 import math
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.utils import FloatSchedule
 from torch import nn
 
 from sb3_fasttd3.common.type_aliases import TensorObs
@@ -34,6 +35,18 @@ class CosineSchedule:
 
     def __repr__(self) -> str:
         return f"CosineSchedule({self.initial_value}, {self.final_value})"
+
+
+def learning_rate_schedule(learning_rate: float | Callable[[float], float], learning_rate_end: float | None) -> Any:
+    """
+    :return: The SB3 schedule of ``learning_rate``, or a cosine decay from it to ``learning_rate_end`` when given
+    :raises ValueError: For a ``learning_rate_end`` with a schedule as ``learning_rate``
+    """
+    if learning_rate_end is None:
+        return FloatSchedule(learning_rate)
+    if callable(learning_rate):
+        raise ValueError("policy_kwargs['learning_rate_end'] needs a float learning_rate, not a schedule")
+    return CosineSchedule(learning_rate, learning_rate_end)
 
 
 def to_device(obs: np.ndarray | th.Tensor | dict[str, Any], device: th.device, dtype: th.dtype = th.float32) -> TensorObs:
