@@ -17,6 +17,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_fasttd3 import FastSAC, FastTD3
 from sb3_fasttd3.envs import BatchedPendulumEnv
+from tests.helpers import RESUME
 
 FIRST, TOTAL = 160, 320
 CASES = {
@@ -24,10 +25,14 @@ CASES = {
     "fasttd3-pendulum-fp32": (FastTD3, lambda: make_vec_env("Pendulum-v1", n_envs=4, seed=1), dict(amp=False)),
     "fasttd3-tensor-bf16": (FastTD3, lambda: BatchedPendulumEnv(8, seed=2, max_episode_steps=30), dict(amp=True, n_steps=3)),
     "fastsac-pendulum-fp32": (FastSAC, lambda: make_vec_env("Pendulum-v1", n_envs=4, seed=3), dict(amp=False)),
+    # A fitted support (rewards seen, critics' and target critics' atoms) resumes with the rest
+    "fasttd3-pendulum-fitted-support": (
+        FastTD3,
+        lambda: make_vec_env("Pendulum-v1", n_envs=4, seed=5),
+        dict(amp=False, v_min="auto", v_max="auto", normalize_reward=False),
+    ),
     "fasttd3-halfcheetah-fp32": (FastTD3, lambda: make_vec_env("HalfCheetah-v5", n_envs=2, seed=4), dict(amp=False)),
 }
-SMALL = dict(batch_size=64, num_atoms=11, v_min=-100.0, v_max=100.0, learning_starts=40, normalize_reward=True,
-             policy_kwargs=dict(net_arch=[32, 32]))  # fmt: skip
 
 
 class SaveAndStop(BaseCallback):
@@ -47,6 +52,7 @@ class SaveAndStop(BaseCallback):
 
 def digest(model) -> str:
     state = [*model.actor.parameters(), *model.critic.parameters(), *model.critic_target.parameters()]
+    state += [model.critic.support, model.critic_target.support, model.reward_range]
     for optimizer in (model.actor.optimizer, model.critic.optimizer):
         state += [value for values in optimizer.state.values() for value in values.values()]
     data = b"".join(tensor.detach().cpu().contiguous().numpy().tobytes() for tensor in state)
@@ -62,7 +68,7 @@ def main() -> None:
         model.load_replay_buffer(folder / "buffer.pkl")
         model.learn(TOTAL - model.num_timesteps, reset_num_timesteps=False)
     else:
-        model = algorithm("MlpPolicy", make_env(), seed=0, **SMALL, **kwargs)
+        model = algorithm("MlpPolicy", make_env(), seed=0, **{**RESUME, **kwargs})
         model.learn(TOTAL, callback=SaveAndStop(FIRST, folder) if mode == "first" else None)
     print(model.num_timesteps, model._n_updates, digest(model))
 

@@ -1,6 +1,7 @@
 """A replay buffer that lives on the training device, laid out per env, with n-step returns
 computed at sample time."""
 
+import warnings
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -60,11 +61,11 @@ def available_memory(device: th.device) -> int:
 
 
 def check_timeout_handling(handle_timeout_termination: bool) -> None:
-    """:raises ValueError: For ``handle_timeout_termination=False`` (SB3's option to treat time limits as terminations)."""
-    if handle_timeout_termination is not True:
+    """:raises ValueError: Unless ``handle_timeout_termination`` is a bool (False: SB3's truncations as terminations)."""
+    if not isinstance(handle_timeout_termination, (bool, np.bool_)):
         raise ValueError(
-            f"handle_timeout_termination={handle_timeout_termination!r} is not supported: the device replay buffer "
-            "always bootstraps truncated episodes from their true final observation"
+            f"handle_timeout_termination must be True (truncated episodes bootstrap from their true final observation) "
+            f"or False (truncations count as terminations, as in SB3), got {handle_timeout_termination!r}"
         )
 
 
@@ -76,6 +77,23 @@ def check_n_step_capacity(slots_per_env: int, n_envs: int, n_steps: int) -> None
         raise ValueError(
             f"buffer_size={slots_per_env * n_envs} gives {slots_per_env} slots per env for {n_envs} envs, "
             f"but n_steps={n_steps} needs at least {n_steps + 2} per env (buffer_size >= {(n_steps + 2) * n_envs})"
+        )
+
+
+def check_batch_size(batch_size: int, n_envs: int) -> None:
+    """
+    :raises ValueError: If ``batch_size`` is smaller than ``n_envs`` (each gradient step draws ``batch_size // n_envs``
+        samples from every env); warns if it is not a multiple of it
+    """
+    if batch_size < n_envs:
+        raise ValueError(
+            f"batch_size={batch_size} is smaller than n_envs={n_envs}: "
+            "each gradient step draws batch_size // n_envs samples from every env"
+        )
+    if batch_size % n_envs != 0:
+        warnings.warn(
+            f"batch_size={batch_size} is not a multiple of n_envs={n_envs}: "
+            f"each gradient step uses {batch_size // n_envs * n_envs} samples"
         )
 
 
@@ -137,7 +155,9 @@ class DeviceReplayBuffer(ReplayBuffer):
     :param gamma: Discount factor of the n-step return
     :param optimize_memory_usage: Accepted for SB3's API, either value: the layout always stores
         each observation once
-    :param handle_timeout_termination: Must be True: truncations always bootstrap
+    :param handle_timeout_termination: True: a truncated transition bootstraps from its true final observation;
+        False (SB3's meaning): truncations are stored as terminations, whose bootstrap discount is 0 (also in
+        n-step returns, which stop there in either case)
     """
 
     observations: dict[str, th.Tensor]  # type: ignore[assignment]
@@ -165,7 +185,7 @@ class DeviceReplayBuffer(ReplayBuffer):
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
         check_timeout_handling(handle_timeout_termination)
         self.optimize_memory_usage = optimize_memory_usage
-        self.handle_timeout_termination = True
+        self.handle_timeout_termination = bool(handle_timeout_termination)
         check_buffer_size(buffer_size, n_envs, n_steps, observation_space, action_space, self.device)
         # Slots per env, as SB3's ReplayBuffer.buffer_size
         self.buffer_size = buffer_size // n_envs
@@ -210,9 +230,13 @@ class DeviceReplayBuffer(ReplayBuffer):
         :param rewards: Rewards
         :param terminations: True where the episode ended in a terminal state (no bootstrap)
         :param truncations: True where the episode was cut short (time limit): bootstrap from ``next_obs``
+            (unless ``handle_timeout_termination`` is False: then stored as a termination)
         """
         envs, size = self._env_index, self.buffer_size
         ended = terminations | truncations
+        if not self.handle_timeout_termination:
+            # SB3's handle_timeout_termination=False: a time limit ends the episode as a termination would
+            terminations = ended
         # After a final slot, the new episode's first observation goes into the next slot
         start = (self._head + self.final_slots[envs, self._head].long()) % size
         after = (start + 1) % size

@@ -25,8 +25,10 @@ from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_fasttd3.common.acceleration import CompiledFunction
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, observation_shapes
+from sb3_fasttd3.common.distributional import make_support
 from sb3_fasttd3.common.env_state import restore_vec_env, snapshot_vec_env
 from sb3_fasttd3.common.utils import to_device
+from sb3_fasttd3.common.validation import ArgumentChecker, check_support
 from sb3_fasttd3.common.vec_env import to_numpy
 from sb3_fasttd3.version import __version__
 
@@ -197,10 +199,14 @@ def write_atomically(path: str | pathlib.Path | Any, suffix: str, write: Callabl
 @contextlib.contextmanager
 def resume_state_attached(model: Any) -> Iterator[None]:
     """
-    Within the block, ``model`` carries what an exact resume needs besides SB3's saved attributes: the random
-    generators' states and the envs' snapshot (where they have one), as attributes that ``model.save`` writes;
-    device observations of tensor-step envs are moved to the host, as SB3 keeps numpy observations.
+    Within the block, ``model`` carries what its file records besides SB3's attributes: this package's checkpoint
+    format, version and algorithm, and what an exact resume needs (the random generators' states, the envs'
+    snapshot where they have one), as attributes that ``model.save`` writes; device observations of tensor-step
+    envs are moved to the host, as SB3 keeps numpy observations.
     """
+    model._fasttd3_checkpoint_format = CHECKPOINT_FORMAT
+    model._fasttd3_version = __version__
+    model._fasttd3_algorithm = type(model).__name__
     model._rng_states = capture_rng_states(model.device)
     model._env_snapshot = snapshot_vec_env(model.env)
     if model._last_obs is not None:
@@ -269,6 +275,12 @@ class Checkpointing:
     distributed run. The algorithm lists in ``_runtime_attributes`` what it rebuilds instead of saving.
     """
 
+    #: Set by save() for the file only: the random generators' states and the envs' snapshot
+    _rng_states: dict[str, Any] | None = None
+    _env_snapshot: bytes | None = None
+    #: The file the last save() wrote (named when training diverges)
+    _last_checkpoint: str | None = None
+
     def _excluded_save_params(self) -> list[str]:
         excluded = [*super()._excluded_save_params(), *self._runtime_attributes]
         excluded += [name for name, value in vars(self).items() if isinstance(value, CompiledFunction)]
@@ -333,6 +345,8 @@ class Checkpointing:
         check_checkpoint(path, cls.__name__, *spaces_of)
         model = super().load(path, wrapped_env, device, custom_objects, print_system_info, force_reset, **kwargs)
         restore_resume_state(model, force_reset)
+        if "v_min" in kwargs or "v_max" in kwargs:
+            apply_support_arguments(model)
         return model
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
@@ -347,3 +361,30 @@ class Checkpointing:
             super().load_replay_buffer(path, truncate_last_traj)
         check_replay_buffer(self.replay_buffer, path, self.n_envs, self.observation_space)
         self.replay_buffer.to(self.device)
+
+
+def apply_support_arguments(model: Any) -> None:
+    """
+    Give a model loaded with ``v_min`` / ``v_max`` arguments that support: a fitted one is refitted at its next
+    gradient step; fixed bounds replace the saved atoms of the critics and their targets, after a check that they
+    hold the rewards the model has already seen (its replay buffer holds them, and a fitted support held them).
+
+    :raises ValueError: For bounds that are not both ``"auto"`` or both numbers in order, or that cannot hold the
+        rewards already seen
+    """
+    checker = ArgumentChecker(type(model).__name__)
+    check_support(checker, model.v_min, model.v_max, model.policy_kwargs)
+    checker.raise_problems()
+    if model.v_min == "auto":
+        return
+    scale = model.reward_scaler.scale() if model.normalize_reward else 1.0
+    low, high = (model.reward_range * scale).tolist()
+    if low < model.v_min or high > model.v_max:
+        raise ValueError(
+            f"The support [v_min={model.v_min}, v_max={model.v_max}] cannot hold the rewards this {type(model).__name__} "
+            f"model has already seen, from {low:.4g} to {high:.4g} (in the critics' units): each one outside it would be "
+            "clipped even as a one-step return. Pass bounds around that range, or v_min='auto', v_max='auto'"
+        )
+    support = make_support(model.v_min, model.v_max, model.num_atoms, model.device)
+    model.critic.support.copy_(support)
+    model.critic_target.support.copy_(support)

@@ -188,3 +188,11 @@ def fit_support_(support: th.Tensor, target_support: th.Tensor, bounds: th.Tenso
     support.copy_(bounds[0] + (bounds[1] - bounds[0]) * positions)
     if untrained:
         target_support.copy_(support)
+
+
+def describe_support(v_min: float | str, v_max: float | str, support: th.Tensor) -> str:
+    """:return: The critics' support in words: its bounds, and for a fitted one its current atoms' (read from the device)."""
+    if v_min != "auto":
+        return f"[v_min={v_min}, v_max={v_max}]"
+    low, high = support[[0, -1]].tolist()
+    return f"[{low:.4g}, {high:.4g}] (fitted to the rewards seen: v_min='auto', v_max='auto')"

@@ -1,7 +1,6 @@
 """SB3's ``OffPolicyAlgorithm`` adapted to a device replay buffer, device rollouts, normalisers and exact checkpoints."""
 
 import math
-import warnings
 from collections.abc import Iterator
 from typing import Any, TypeVar
 
@@ -10,18 +9,17 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
-from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 from stable_baselines3.common.utils import get_parameters_by_name
 
-from sb3_fasttd3.common import checkpoints
 from sb3_fasttd3.common.acceleration import CompiledFunction, resolve_amp, resolve_compile_mode
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples, check_batch_size, check_buffer_size
 from sb3_fasttd3.common.checkpoints import Checkpointing
 from sb3_fasttd3.common.diagnostics import clip_gradients, normalizer_statistics
 from sb3_fasttd3.common.distributed import DataParallel, SingleProcess, is_main_process, rank_device
-from sb3_fasttd3.common.distributional import fit_support_, fitted_support_bounds
+from sb3_fasttd3.common.distributional import describe_support, fit_support_, fitted_support_bounds
 from sb3_fasttd3.common.monitor import TrainingMonitor
 from sb3_fasttd3.common.normalization import RewardScaler
 from sb3_fasttd3.common.policies import FastPolicy
@@ -30,7 +28,6 @@ from sb3_fasttd3.common.simba import hyper_weights, project_to_sphere
 from sb3_fasttd3.common.type_aliases import TensorObs
 from sb3_fasttd3.common.utils import interrupts_deferred, learning_rate_schedule
 from sb3_fasttd3.common.validation import check_spaces
-from sb3_fasttd3.version import __version__
 
 SelfFastOffPolicyAlgorithm = TypeVar("SelfFastOffPolicyAlgorithm", bound="FastOffPolicyAlgorithm")
 
@@ -145,17 +142,9 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
         self.distributed = distributed
         # The ranks training this model together (found by _setup_model)
         self._ranks: DataParallel | SingleProcess = SingleProcess()
-        self._fasttd3_checkpoint_format = checkpoints.CHECKPOINT_FORMAT
-        self._fasttd3_version = __version__
-        self._fasttd3_algorithm = type(self).__name__
-        # Set by save() for the file only: the random generators' states and the envs' snapshot
-        self._rng_states: dict[str, Any] | None = None
-        self._env_snapshot: bytes | None = None
         # Steps (and episodes) of the current rollout already collected, so that a run saved in a
         # callback during a rollout resumes it where it was (0 between rollouts)
         self._rollout_position = (0, 0)
-        # The file the last save() wrote (named when training diverges)
-        self._last_checkpoint: str | None = None
         self._last_obs_tensor: TensorObs | None = None
         if self.env is not None:
             check_spaces(type(self).__name__, self.observation_space, self.action_space)
@@ -218,14 +207,8 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
         self._ranks.broadcast_([*self.policy.state_dict().values(), *self.reward_scaler.state_dict().values()])
 
     def set_random_seed(self, seed: int | None = None) -> None:
-        """
-        SB3's seeding; in a distributed run rank ``r`` uses ``seed + r * n_envs``, so that the ranks' envs
-        (seeded ``seed + i`` by their VecEnv) and exploration noise all differ.
-        """
-        ranks = getattr(self, "_ranks", None)
-        if seed is not None and ranks is not None:
-            seed += ranks.rank * self.n_envs
-        super().set_random_seed(seed)
+        """SB3's seeding; rank ``r`` of a distributed run uses ``seed + r * n_envs`` (its envs and noise differ)."""
+        super().set_random_seed(None if seed is None else seed + self._ranks.rank * self.n_envs)
 
     def _create_aliases(self) -> None:
         self.actor = self.policy.actor
@@ -284,13 +267,6 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
             )
         # n-step returns are computed at sample time, so these may change between runs
         self.replay_buffer.set_n_step_return(self.n_steps, self.gamma)
-        if self._vec_normalize_env is not None:
-            warnings.warn(
-                f"{type(self).__name__} normalises observations itself (normalize_obs=True) and stores what the env "
-                "returns: VecNormalize's statistics are not re-applied to replayed samples"
-            )
-        if self.action_noise is not None and self.n_envs > 1 and not isinstance(self.action_noise, VectorizedActionNoise):
-            self.action_noise = VectorizedActionNoise(self.action_noise, self.n_envs)
         if not self._ranks.is_main:
             # Rank 0 alone logs: the other ranks' logger writes nothing (and creates no TensorBoard folder)
             self.set_logger(Logger(folder=None, output_formats=[]))
@@ -315,9 +291,8 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
 
     def _gradient_steps(self, gradient_steps: int, batch_size: int) -> Iterator[DeviceReplaySamples]:
         """
-        Count and yield the batch of each of ``gradient_steps`` gradient steps. A Ctrl-C during a step is
-        raised when the step is done, so that an interrupted model is never left between a critic and an
-        actor update (or a critic update and its Polyak step).
+        Count and yield the batch of each gradient step (after fitting the support, if it is fitted). A Ctrl-C during a
+        step is raised when the step is done: a model is never left between a critic update and an actor or Polyak step.
         """
         assert self.replay_buffer is not None
         if self._fits_support:
@@ -350,10 +325,7 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
         return gradient_norm
 
     def _update_critic_target(self) -> None:
-        """
-        Move the critic targets toward the critics by ``tau`` (one fused kernel for all parameters), and copy
-        the critics' normalisation-layer statistics, if any, as SB3's TD3 does.
-        """
+        """Move the critic targets toward the critics by ``tau``; copy their normalisation statistics, as SB3's TD3 does."""
         th._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)
         if self._fits_support:
             # The target critics' atoms follow the critics' as their weights do
@@ -389,10 +361,7 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
 
     def _describe_support(self) -> str:
         """:return: The critics' support in words (reading it from the device)."""
-        if self._fits_support:
-            low, high = self.critic.support[[0, -1]].tolist()
-            return f"[{low:.4g}, {high:.4g}] (fitted to the rewards seen: v_min='auto', v_max='auto')"
-        return f"[v_min={self.v_min}, v_max={self.v_max}]"
+        return describe_support(self.v_min, self.v_max, self.critic.support)
 
     def _state_statistics(self) -> dict[str, th.Tensor]:
         """:return: Statistics of the current training state logged at each dump under ``train/`` (0-d tensors)."""

@@ -61,6 +61,17 @@ class FastActor(BasePolicy):
         self.fused = fused
         self.action_dim = get_action_dim(action_space)
 
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        # For actor.save() / Actor.load(): SB3's BasePolicy adds normalize_images, which the actors do not take
+        # (the normaliser preprocesses); the extractor and the normaliser go in as modules, as in SB3's TD3 actor
+        return dict(
+            observation_space=self.observation_space,
+            action_space=self.action_space,
+            features_extractor=self.features_extractor,
+            obs_normalizer=self.obs_normalizer,
+            fused=self.fused,
+        )
+
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """:return: Actions scaled to [-1, 1], ``[batch, action_dim]``, of preprocessed, normalised observations."""
         raise NotImplementedError

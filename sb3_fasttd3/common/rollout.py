@@ -3,13 +3,14 @@ The rollouts: env stepping for numpy VecEnvs and tensor-step envs (true final ob
 and the rollout loop that stores every transition in the device buffer.
 """
 
+import warnings
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.type_aliases import RolloutReturn, TrainFreq, TrainFrequencyUnit
 from stable_baselines3.common.utils import should_collect_more_steps
 from stable_baselines3.common.vec_env import VecEnv
@@ -184,9 +185,17 @@ class DeviceRollouts:
 
     def _start_rollouts(self, envs_reset: bool) -> None:
         """
-        Prepare the rollouts of a ``learn()`` call. After a reset of the envs (``envs_reset``), their episodes in the
-        buffer end where they were interrupted, and the first observations are checked.
+        Prepare the rollouts of a ``learn()`` call (SB3's action noise vectorised for several envs). After a reset of
+        the envs (``envs_reset``), their episodes in the buffer end where they were interrupted, and the first
+        observations are checked.
         """
+        if self._vec_normalize_env is not None:
+            warnings.warn(
+                f"{type(self).__name__} normalises observations itself (normalize_obs=True) and stores what the env "
+                "returns: VecNormalize's statistics are not re-applied to replayed samples"
+            )
+        if self.action_noise is not None and self.n_envs > 1 and not isinstance(self.action_noise, VectorizedActionNoise):
+            self.action_noise = VectorizedActionNoise(self.action_noise, self.n_envs)
         if envs_reset:
             self.replay_buffer.interrupt_episodes()
             check_observation_shapes(self._last_obs, self.observation_space, self.n_envs, "reset()")

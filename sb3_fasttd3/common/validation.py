@@ -124,17 +124,10 @@ def check_off_policy_arguments(checker: ArgumentChecker, algorithm: type, argume
     checker.number("gradient_steps", arguments["gradient_steps"], -1, integer=True)
     checker.number("n_steps", arguments["n_steps"], 1, integer=True)
     checker.number("num_atoms", arguments["num_atoms"], 2, integer=True)
-    v_min, v_max = arguments["v_min"], arguments["v_max"]
-    checker.number("v_min", v_min)
-    checker.number("v_max", v_max)
-    if isinstance(v_min, numbers.Real) and isinstance(v_max, numbers.Real):
-        checker.require(
-            math.isfinite(v_min) and math.isfinite(v_max), f"v_min and v_max must be finite (got {v_min}, {v_max})"
-        )
-        checker.require(v_min < v_max, f"v_min must be smaller than v_max (got v_min={v_min}, v_max={v_max})")
+    check_support(checker, arguments["v_min"], arguments["v_max"], arguments["policy_kwargs"])
     if arguments["max_grad_norm"] is not None:
         checker.number("max_grad_norm", arguments["max_grad_norm"], 0.0, low_open=True)
-    for name in ("use_cdq", "normalize_obs", "normalize_reward", "optimize_memory_usage"):
+    for name in ("use_cdq", "strict_support", "normalize_obs", "normalize_reward", "optimize_memory_usage"):
         checker.choice(name, arguments[name], (True, False))
     checker.choice("amp", arguments["amp"], AMP_CHOICES)
     checker.choice("compile", arguments["compile"], (True, False, *COMPILE_MODES))
@@ -155,6 +148,31 @@ def check_off_policy_arguments(checker: ArgumentChecker, algorithm: type, argume
     )
     check_replay_buffer_arguments(checker, arguments["replay_buffer_class"], arguments["replay_buffer_kwargs"])
     check_policy_kwargs(checker, arguments["policy_kwargs"])
+
+
+def check_support(checker: ArgumentChecker, v_min: Any, v_max: Any, policy_kwargs: dict[str, Any] | None) -> None:
+    """Record the problems of the critics' support: both bounds ``"auto"`` (fitted), or two finite numbers in order."""
+    fitted = [bound == "auto" for bound in (v_min, v_max)]
+    if all(fitted):
+        checker.require(
+            not isinstance(policy_kwargs, dict) or policy_kwargs.get("critic_initial_value") is None,
+            "policy_kwargs['critic_initial_value'] needs a fixed support (numbers for v_min and v_max): "
+            "a fitted support (v_min='auto', v_max='auto') is only known once rewards are seen",
+        )
+        return
+    if any(fitted):
+        checker.problems.append(
+            f"v_min and v_max must both be 'auto' (a support fitted to the rewards seen) or both be numbers "
+            f"(got v_min={v_min!r}, v_max={v_max!r})"
+        )
+        return
+    checker.number("v_min", v_min)
+    checker.number("v_max", v_max)
+    if isinstance(v_min, numbers.Real) and isinstance(v_max, numbers.Real):
+        checker.require(
+            math.isfinite(v_min) and math.isfinite(v_max), f"v_min and v_max must be finite (got {v_min}, {v_max})"
+        )
+        checker.require(v_min < v_max, f"v_min must be smaller than v_max (got v_min={v_min}, v_max={v_max})")
 
 
 def check_policy_kwargs(checker: ArgumentChecker, policy_kwargs: dict[str, Any] | None) -> None:

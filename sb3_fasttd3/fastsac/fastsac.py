@@ -4,11 +4,12 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_fasttd3.common.acceleration import autocast
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples
 from sb3_fasttd3.common.diagnostics import tanh_saturation
+from sb3_fasttd3.common.distributional import twin_categorical_loss
 from sb3_fasttd3.common.off_policy_algorithm import FastOffPolicyAlgorithm
 from sb3_fasttd3.common.policies import DistributionalCritic
 from sb3_fasttd3.common.type_aliases import TensorObs
@@ -114,8 +115,9 @@ class FastSAC(FastOffPolicyAlgorithm):
         policy_delay: int = 2,
         use_cdq: bool = True,
         num_atoms: int = 101,
-        v_min: float = -250.0,
-        v_max: float = 250.0,
+        v_min: float | str = "auto",
+        v_max: float | str = "auto",
+        strict_support: bool = False,
         normalize_obs: bool = True,
         normalize_reward: bool = False,
         max_grad_norm: float | None = None,
@@ -149,7 +151,40 @@ class FastSAC(FastOffPolicyAlgorithm):
             use_sde is False, "use_sde=True is not supported: FastSAC explores with its policy's Gaussian samples (no gSDE)"
         )
         checker.raise_problems()
-        super().__init__(**self._shared_arguments(locals()))
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            use_cdq=use_cdq,
+            num_atoms=num_atoms,
+            v_min=v_min,
+            v_max=v_max,
+            strict_support=strict_support,
+            normalize_obs=normalize_obs,
+            normalize_reward=normalize_reward,
+            max_grad_norm=max_grad_norm,
+            amp=amp,
+            compile=compile,
+            distributed=distributed,
+            stats_window_size=stats_window_size,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+        )
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.target_update_interval = target_update_interval
@@ -206,7 +241,7 @@ class FastSAC(FastOffPolicyAlgorithm):
             # The target actions are sampled with the actor in evaluation mode (as FastTD3's)
             self.actor.set_training_mode(False)
             critic_loss, critic_stats = self._critic_loss_fn(data)
-            critic_grad_norm = self._optimizer_step(self.critic.optimizer, critic_loss)
+            critic_grad_norm = self._optimizer_step(self.critic.optimizer, critic_loss, self.max_grad_norm)
             self._record_training(
                 critic_loss=critic_loss,
                 critic_grad_norm=critic_grad_norm,
@@ -219,11 +254,11 @@ class FastSAC(FastOffPolicyAlgorithm):
                 # The actor loss differentiates through the critic but needs none of its weight gradients
                 with frozen(self._critic_trained_params):
                     actor_loss, log_prob, actor_stats = self._actor_loss_fn(data)
-                    actor_grad_norm = self._optimizer_step(self.actor.optimizer, actor_loss)
+                    actor_grad_norm = self._optimizer_step(self.actor.optimizer, actor_loss, self.max_grad_norm)
                 self._record_training(actor_loss=actor_loss, actor_grad_norm=actor_grad_norm, **actor_stats)
                 if self.ent_coef_optimizer is not None:
                     ent_coef_loss = self._ent_coef_loss(log_prob, data.weights)
-                    self._optimizer_step(self.ent_coef_optimizer, ent_coef_loss)
+                    self._optimizer_step(self.ent_coef_optimizer, ent_coef_loss, max_grad_norm=None)
                     self._record_training(ent_coef_loss=ent_coef_loss)
 
             if self._n_updates % self.target_update_interval == 0:
@@ -231,10 +266,25 @@ class FastSAC(FastOffPolicyAlgorithm):
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
 
-    def _target_actions(self, next_obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
-        # a' ~ pi(.|s') from the online actor (no target actor); the entropy bonus -alpha * log pi(a'|s')
-        next_actions, next_log_prob = self.actor.action_log_prob(next_obs)
-        return next_actions, -self._current_ent_coef() * next_log_prob
+    def _critic_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """
+        :return: The C51 loss of the twin critics (:func:`~sb3_fasttd3.common.distributional.twin_categorical_loss`)
+            against the target critics at ``(s', a' ~ pi(.|s'))`` with the entropy bonus, and its statistics
+        """
+        normalize = self.policy.obs_normalizer
+        with autocast(self.device, self._use_amp):
+            obs = normalize(data.observations, self._network_dtype)
+            with th.no_grad():
+                next_obs = normalize(data.next_observations, self._network_dtype)
+                # a' ~ pi(.|s') from the online actor (there is no target actor)
+                next_actions, next_log_prob = self.actor.action_log_prob(next_obs)
+                next_probs = self.critic_target(next_obs, next_actions).softmax(dim=-1)  # [n_critics, batch, atoms]
+            log_probs = self.critic(obs, data.actions).log_softmax(dim=-1)  # [n_critics, batch, atoms], fp32
+        # The entropy bonus -alpha * log pi(a'|s') shifts the target's values before discounting
+        entropy_bonus = -self._current_ent_coef() * next_log_prob
+        returns = self._rewards_in_critic_units(data.rewards) + data.discounts * entropy_bonus
+        supports = self.critic.support, self.critic_target.support
+        return twin_categorical_loss(log_probs, next_probs, returns, data.discounts, *supports, data.weights, self.use_cdq)
 
     def _actor_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
         """
@@ -274,3 +324,11 @@ class FastSAC(FastOffPolicyAlgorithm):
         if self.ent_coef_optimizer is not None:
             return [*state_dicts, "ent_coef_optimizer"], [*tensors, "log_ent_coef"]
         return state_dicts, [*tensors, "ent_coef_tensor"]
+
+    @property
+    def actor_target(self) -> GaussianActor:
+        """:raises AttributeError: Always (so ``hasattr`` answers False), with what takes the place of a target actor."""
+        raise AttributeError(
+            "FastSAC has no target actor (model.actor_target), as SB3's SAC: the critic targets' actions are "
+            "sampled a' ~ pi(.|s') from the online actor (model.actor); the critic targets are model.critic_target"
+        )

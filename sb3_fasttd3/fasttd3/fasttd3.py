@@ -3,11 +3,12 @@ from typing import Any, ClassVar, TypeVar
 import torch as th
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_fasttd3.common.acceleration import autocast
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples
 from sb3_fasttd3.common.diagnostics import tanh_saturation
+from sb3_fasttd3.common.distributional import twin_categorical_loss
 from sb3_fasttd3.common.off_policy_algorithm import FastOffPolicyAlgorithm
 from sb3_fasttd3.common.policies import DistributionalCritic
 from sb3_fasttd3.common.type_aliases import TensorObs
@@ -71,11 +72,19 @@ class FastTD3(FastOffPolicyAlgorithm):
         (and actor loss on the smaller twin); otherwise each twin bootstraps from itself and
         the actor maximises their mean
     :param num_atoms: Number of atoms of the critic's support
-    :param v_min: Smallest value of the support
-    :param v_max: Largest value of the support
+    :param v_min: Smallest value of the critics' support, or ``"auto"`` (with ``v_max="auto"``): a support fitted
+        to the rewards seen, ``[r_min / (1 - gamma), r_max / (1 - gamma)]`` with ``r_min <= 0 <= r_max`` the
+        smallest and largest rewards so far (in the critics' units), refitted on the device before each
+        ``train()``; the target critics' atoms follow it by Polyak averaging and their distributions are projected
+        onto it. It holds every discounted return of those rewards, so no target is clipped, and it scales with
+        the rewards, so a task learns the same whatever their unit. A number fixes the support
+    :param v_max: Largest value of the support, or ``"auto"`` (with ``v_min="auto"``)
+    :param strict_support: Stop training with ``TrainingDivergedError`` when over a logging window more than 90%
+        of the critic targets' mass falls outside the support; otherwise training warns once when more than 10%
+        does (``train/target_mass_clipped`` logs the share)
     :param normalize_obs: Normalise observations with running mean and variance
-    :param normalize_reward: Scale rewards by the running std of the discounted return,
-        bounded so that returns stay within ``min(|v_min|, |v_max|)``
+    :param normalize_reward: Scale rewards by the running std of the discounted return, bounded so that returns
+        stay within ``min(|v_min|, |v_max|)`` for a fixed support (a fitted support follows the scaled rewards)
     :param max_grad_norm: Clip the gradient of each network (critics, actor) to this L2 norm before its
         optimiser step (``None``: no clipping). The norms before clipping are logged as ``train/*_grad_norm``
     :param amp: bf16 autocast of the gradient steps: ``True``, ``False``, or ``"auto"`` (bf16 on
@@ -134,8 +143,9 @@ class FastTD3(FastOffPolicyAlgorithm):
         std_max: float = 0.4,
         use_cdq: bool = True,
         num_atoms: int = 101,
-        v_min: float = -250.0,
-        v_max: float = 250.0,
+        v_min: float | str = "auto",
+        v_max: float | str = "auto",
+        strict_support: bool = False,
         normalize_obs: bool = True,
         normalize_reward: bool = False,
         max_grad_norm: float | None = None,
@@ -160,7 +170,40 @@ class FastTD3(FastOffPolicyAlgorithm):
         checker.number("std_max", std_max, 0.0)
         checker.require(not std_min > std_max, f"std_min must not exceed std_max (got std_min={std_min}, std_max={std_max})")
         checker.raise_problems()
-        super().__init__(**self._shared_arguments(locals()))
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            use_cdq=use_cdq,
+            num_atoms=num_atoms,
+            v_min=v_min,
+            v_max=v_max,
+            strict_support=strict_support,
+            normalize_obs=normalize_obs,
+            normalize_reward=normalize_reward,
+            max_grad_norm=max_grad_norm,
+            amp=amp,
+            compile=compile,
+            distributed=distributed,
+            stats_window_size=stats_window_size,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+        )
         self.policy_delay = policy_delay
         self.target_policy_noise = target_policy_noise
         self.target_noise_clip = target_noise_clip
@@ -209,7 +252,7 @@ class FastTD3(FastOffPolicyAlgorithm):
             # Target actions come from the online actor in evaluation mode (SB3's TD3 uses its target actor)
             self.actor.set_training_mode(False)
             critic_loss, critic_stats = self._critic_loss_fn(data)
-            critic_grad_norm = self._optimizer_step(self.critic.optimizer, critic_loss)
+            critic_grad_norm = self._optimizer_step(self.critic.optimizer, critic_loss, self.max_grad_norm)
             self._record_training(critic_loss=critic_loss, critic_grad_norm=critic_grad_norm, **critic_stats)
 
             if self._n_updates % self.policy_delay == 0:
@@ -217,7 +260,7 @@ class FastTD3(FastOffPolicyAlgorithm):
                 # The actor loss differentiates through the critic but needs none of its weight gradients
                 with frozen(self._critic_trained_params):
                     actor_loss, actor_stats = self._actor_loss_fn(data)
-                    actor_grad_norm = self._optimizer_step(self.actor.optimizer, actor_loss)
+                    actor_grad_norm = self._optimizer_step(self.actor.optimizer, actor_loss, self.max_grad_norm)
                 self._record_training(actor_loss=actor_loss, actor_grad_norm=actor_grad_norm, **actor_stats)
 
             # After every critic step (the actor step reads the critics only, not their targets)
@@ -225,11 +268,25 @@ class FastTD3(FastOffPolicyAlgorithm):
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
 
-    def _target_actions(self, next_obs: PyTorchObs) -> tuple[th.Tensor, None]:
-        # Target policy smoothing; the target action comes from the online actor (no target actor)
-        scaled_actions = self.actor(next_obs)
-        noise = th.randn_like(scaled_actions, dtype=th.float32) * self.target_policy_noise
-        return (scaled_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1.0, 1.0), None
+    def _critic_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """
+        :return: The C51 loss of the twin critics (:func:`~sb3_fasttd3.common.distributional.twin_categorical_loss`)
+            against the target critics at ``(s', a')``, and its statistics
+        """
+        normalize = self.policy.obs_normalizer
+        with autocast(self.device, self._use_amp):
+            obs = normalize(data.observations, self._network_dtype)
+            with th.no_grad():
+                next_obs = normalize(data.next_observations, self._network_dtype)
+                # Target policy smoothing on the online actor's actions (there is no target actor)
+                next_actions = self.actor(next_obs)
+                noise = th.randn_like(next_actions, dtype=th.float32) * self.target_policy_noise
+                next_actions = (next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1.0, 1.0)
+                next_probs = self.critic_target(next_obs, next_actions).softmax(dim=-1)  # [n_critics, batch, atoms]
+            log_probs = self.critic(obs, data.actions).log_softmax(dim=-1)  # [n_critics, batch, atoms], fp32
+        returns = self._rewards_in_critic_units(data.rewards)
+        supports = self.critic.support, self.critic_target.support
+        return twin_categorical_loss(log_probs, next_probs, returns, data.discounts, *supports, data.weights, self.use_cdq)
 
     def _actor_loss(self, data: DeviceReplaySamples) -> tuple[th.Tensor, dict[str, th.Tensor]]:
         """
@@ -269,3 +326,12 @@ class FastTD3(FastOffPolicyAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, tensors = super()._get_torch_save_params()
         return state_dicts, [*tensors, "exploration_std"]
+
+    @property
+    def actor_target(self) -> Actor:
+        """:raises AttributeError: Always (so ``hasattr`` answers False), with what replaces TD3's target actor."""
+        raise AttributeError(
+            "FastTD3 has no target actor (model.actor_target), by design: the critic targets' actions come from "
+            "the online actor (model.actor) with target policy smoothing (target_policy_noise, target_noise_clip); "
+            "the critic targets are model.critic_target"
+        )
