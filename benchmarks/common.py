@@ -66,6 +66,10 @@ def load_hyperparams(algo: str, env_id: str, variant: str = "cpu") -> tuple[str,
     for name in (env_id, env_id.replace("-v5", "-v4")):
         if name in entries:
             return name, dict(entries[name])
+    if algo in ("td3", "sac") and env_id.endswith("-v5"):
+        # A MuJoCo task without a zoo entry: the algorithm's defaults, with TD3's MuJoCo exploration noise
+        noise = dict(noise_type="normal", noise_std=0.1) if algo == "td3" else {}
+        return f"{algo} defaults", dict(n_timesteps=1e6, policy="MlpPolicy", **noise)
     raise KeyError(f"No {algo} hyperparameters for {env_id} in {path}")
 
 

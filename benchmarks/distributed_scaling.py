@@ -74,8 +74,8 @@ def worker(config_name: str, steps: int, windows: int, device: str) -> None:
         best = min(best, (time.perf_counter() - start) / steps)
     # The all-reduces alone, as a gradient step makes them (critic every step, actor every second)
     communication = 0.0
-    data_parallel = model._data_parallel
-    if data_parallel is not None:
+    data_parallel = model._ranks
+    if data_parallel.world_size > 1:
         critic, actor = list(model.critic.parameters()), list(model.actor.parameters())
         for parameter in [*critic, *actor]:
             parameter.grad = th.zeros_like(parameter)

@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import load_hyperparams, machine_info, to_constructor_kwargs, write_csv
 
 from sb3_fasttd3.common.distributed import is_main_process, launched_ranks
+from sb3_fasttd3.presets import CPU, CPU_N_ENVS
 from sb3_fasttd3.zoo import algorithm_classes, backend_task, make_backend_env
 
 ALGOS = {**algorithm_classes(), "td3": TD3, "sac": SAC, "tqc": TQC}
@@ -127,6 +128,12 @@ def main() -> None:
         default="cpu",
         help="the package's file (FastTD3, FastSAC; see sb3_fasttd3.zoo.VARIANTS)",
     )
+    parser.add_argument(
+        "--preset",
+        choices=["cpu"],
+        default=None,
+        help="FastTD3/FastSAC: no entry, the algorithm's defaults with sb3_fasttd3.presets' settings (nothing per task)",
+    )
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override hyperparameters")
     parser.add_argument(
         "--log-dir",
@@ -143,7 +150,10 @@ def main() -> None:
     args = parser.parse_args()
 
     th.set_num_threads(args.threads)
-    entry, hyperparams = load_hyperparams(args.algo, args.env, args.hyperparams_file)
+    if args.preset == "cpu":
+        entry, hyperparams = "sb3_fasttd3.presets.CPU", dict(n_envs=CPU_N_ENVS, n_timesteps=10**8, **CPU)
+    else:
+        entry, hyperparams = load_hyperparams(args.algo, args.env, args.hyperparams_file)
     hyperparams.update(parse_overrides(args.set))
     n_envs = int(hyperparams.get("n_envs", 1))
     timesteps = args.timesteps or int(float(hyperparams["n_timesteps"]))

@@ -139,12 +139,34 @@ reliability() {
     long tpn02 Walker2d-v5 1 target_policy_noise=0.2 & long tpn02 Hopper-v5 0 target_policy_noise=0.2 & wait
     long tpn02 Walker2d-v5 2 target_policy_noise=0.2 & long fp32 Walker2d-v5 2 & wait
 }
+# The eleven gymnasium MuJoCo v5 tasks
+MUJOCO_V5=(InvertedPendulum-v5 InvertedDoublePendulum-v5 Reacher-v5 Pusher-v5 Swimmer-v5 Hopper-v5 HalfCheetah-v5
+    Walker2d-v5 Ant-v5 Humanoid-v5 HumanoidStandup-v5)
+
+# FastTD3 with its defaults (sb3_fasttd3.presets.CPU and 32 envs: no entry, no v_min/v_max, nothing per task) beside
+# SB3's TD3 (RL Zoo's entry for the task, its -v4 one, or TD3's defaults with the zoo's MuJoCo noise), 600 s of
+# training each, side by side, each pinned to its own core. Tasks: the arguments, or all eleven.
+#   bash benchmarks/run_learning.sh defaults [TASK...]
+defaults_against_td3() {
+    local tasks=("$@")
+    [ ${#tasks[@]} -gt 0 ] || tasks=("${MUJOCO_V5[@]}")
+    for task in "${tasks[@]}"; do
+        taskset -c 0 python benchmarks/learning.py --algo fasttd3 --preset cpu --env "$task" --seed 0 --budget-seconds 600 \
+            --eval-every 60 --threads 1 --out "benchmarks/results/$task/fasttd3-defaults_seed0.csv" &
+        taskset -c 1 python benchmarks/learning.py --algo td3 --env "$task" --seed 0 --budget-seconds 600 \
+            --eval-every 60 --threads 1 --out "benchmarks/results/$task/td3-paired_seed0.csv" &
+        wait
+    done
+    python benchmarks/defaults_table.py
+}
+
 case "${1:-all}" in
     lane1) lane1 ;;
     lane2) lane2 ;;
     fastsac) fastsac_against_fasttd3 ;;
     simbav2) simbav2_against_mlp ;;
     reliability) reliability ;;
+    defaults) shift; defaults_against_td3 "$@"; exit ;;
     all) lane1 & lane2 & wait; fastsac_against_fasttd3; simbav2_against_mlp ;;
 esac
 # The tables and plots of benchmarks/README.md: the Learning section's, then each comparison's own

@@ -1,10 +1,8 @@
-# FastSAC hyperparameters in RL Zoo's format, for a CPU machine (2 cores, AMX bf16):
-#   python -m rl_zoo3.train --algo fastsac --env <id>
+# FastSAC hyperparameters in RL Zoo's format, for a 2-core CPU: python -m rl_zoo3.train --algo fastsac --env <id>
 # Paper-scale settings for GPUs: -conf sb3_fasttd3.hyperparams.fastsac_gpu
-# The FastTD3 CPU settings (hyperparams/fasttd3.yml) with FastSAC's own: the temperature is learned
-# from 0.001 toward -dim(A) (the defaults); the exploration comes from the policy (no std_min/std_max).
-# Counts follow SB3: n_timesteps, buffer_size and learning_starts are transitions summed over envs.
-# Each entry's comment gives what it reached; the runs are in benchmarks/README.md and benchmarks/results/.
+# FastTD3's CPU settings (fasttd3.yml) with FastSAC's own: the temperature learned from 0.001 toward -dim(A) (the defaults);
+# the exploration comes from the policy (no std_min/std_max). Counts follow SB3: transitions summed over envs.
+# Results: benchmarks/README.md, "FastSAC against FastTD3".
 
 # Solved (> -250) by 20k transitions (tests/test_learning.py)
 Pendulum-v1:
@@ -16,7 +14,7 @@ Pendulum-v1:
   v_max: 0.0
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], qf=[256, 256]))"
 
-# The MuJoCo v5 locomotion tasks: FastTD3's CPU setting (32 envs, 4 gradient steps of 1024 per vector step)
+# The MuJoCo v5 tasks: FastTD3's CPU setting (32 envs, 4 gradient steps of 1024 per vector step)
 Hopper-v5: &mujoco-cpu
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'

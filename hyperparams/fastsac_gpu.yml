@@ -1,7 +1,7 @@
 # Paper-scale FastSAC settings for one GPU: FastTD3's (Seo et al., 2025) architecture and batch, with
 # the FastSAC authors' temperature (learned from 0.001 toward -dim(A)).
 #   python -m rl_zoo3.train --algo fastsac --env <id> -conf sb3_fasttd3.hyperparams.fastsac_gpu --device cuda
-# Not measured yet: no GPU was available when they were written (see benchmarks/README.md).
+# Not measured yet (benchmarks/README.md, "GPU runs").
 
 # MuJoCo Playground humanoids: 1024 envs, gamma 0.97, support +-10
 playground/T1JoystickFlatTerrain: &playground-gpu

@@ -1,14 +1,9 @@
-# FastTD3 hyperparameters in RL Zoo's format, tuned for a CPU machine (2 cores, AMX bf16):
-#   python -m rl_zoo3.train --algo fasttd3 --env <id>
+# FastTD3 hyperparameters in RL Zoo's format, tuned on a 2-core CPU: python -m rl_zoo3.train --algo fasttd3 --env <id>
 # Paper-scale settings for GPUs (batch 32768, 1024+ envs): -conf sb3_fasttd3.hyperparams.gpu
-# Counts follow SB3: n_timesteps, buffer_size and learning_starts are transitions summed over envs;
-# buffer_size defaults to 10240 transitions per env and learning_starts to 10 vector steps.
-# Each entry's comment gives what it reached, in how much training wall-clock, on which machine;
-# the runs, commands and CSVs are in benchmarks/README.md and benchmarks/results/.
-# "2-core CPU" below: Intel Xeon (AMX, avx512-bf16), 2 cores, 24 GiB, torch 2.13.0 CPU, 1 torch
-# thread per run, two runs side by side.
+# Counts follow SB3: n_timesteps, buffer_size and learning_starts are transitions summed over envs.
+# What each entry reached, on which machine: benchmarks/README.md, "Shipped RL Zoo entries" and the tables it names.
 
-# Solved (> -250) by 20k transitions in 35-60 s, seeds 0-4 (tests/test_learning.py)
+# Solved (> -250) by 20k transitions on seeds 0-4 (tests/test_learning.py)
 Pendulum-v1:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
@@ -18,11 +13,7 @@ Pendulum-v1:
   v_max: 0.0
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], qf=[256, 256]))"
 
-# The MuJoCo v5 locomotion tasks: 32 envs, 4 gradient steps of 1024 samples per vector step
-# (128 gradient samples per transition, as SB3's TD3 spends 256), small bf16 networks.
-# 2-core CPU, 600 s: seed 0 2781 at 540 s (127k transitions); seed 1 stuck near the balancing
-# optimum (429 at 600 s). With 2 steps of 2048 (the previous setting): best 424 in 600 s (seed 0);
-# with 8 envs and 2 steps of 512: 1032 / 2572 (seeds 0 / 1). SB3 TD3 (zoo): best 361 in 1800 s
+# The MuJoCo v5 setting: 32 envs, 4 gradient steps of 1024 per vector step (benchmarks/README.md, "Learning on MuJoCo")
 Hopper-v5: &mujoco-cpu
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
@@ -33,38 +24,26 @@ Hopper-v5: &mujoco-cpu
   v_max: 500.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))"
 
-# 10000 random transitions before learning (the paper's 10 vector steps of 1024 envs; the default here would be
-# 320): on the fp32 machine (2 cores, no bf16 units, about a third of the AMX machine's updates per second), 600 s,
-# seeds 0-7 side by side with the entry without it: worst seed 2342 against 1087 (seed 2 flipped onto its back
-# without it), IQM 3983 against 3233, median 3977 against 3289 (benchmarks/README.md, "Learning across seeds").
-# Without it, on the AMX machine, seeds 0-4: 5000 at 480 / 240 / not reached (1736 at 540 s) / 480 / 540 s;
-# with 2 steps of 2048 (an older setting): 5000 at 960 s / 720 s (seeds 0 / 1), 6392 at 1800 s.
-# SB3 TD3 (zoo) 5000 at 1560 s / 1320 s (seeds 0 / 1), SB3 SAC (zoo) 5014 at 1800 s / 4333 at 1800 s (AMX machine).
+# 10000 random transitions first: fewer seeds flip onto their backs (benchmarks/README.md, "Learning across seeds")
 HalfCheetah-v5:
   <<: *mujoco-cpu
   learning_starts: 10000
   v_min: -250.0
   v_max: 1250.0
 
-# TD3's target policy smoothing (target_policy_noise=0.2) tried against the falls after the plateau, not adopted:
-# fp32 machine, 1800 s, seeds 0-2: 3549 / 3428 / 2026 against 1522 / 3036 / 4020, as many falls below 1000 after
-# passing 2000 (6 of 37 evaluations against 7 of 40); benchmarks/README.md, "Target policy smoothing".
-# AMX machine, 600 s: seed 0 3048 (126k transitions); seed 1 stuck at about 450.
-# With 2 steps of 2048: 1583 at 600 s (seed 0); with 8 envs and 2 steps of 512: 1076 / 2242 (seeds 0 / 1).
-# SB3 TD3 (zoo): best 1246 in 1800 s
+# benchmarks/README.md, "Learning on MuJoCo" and "Hopper and Walker2d past the plateau"
 Walker2d-v5:
   <<: *mujoco-cpu
   v_min: -100.0
   v_max: 600.0
 
-# 2-core CPU, seed 0: 4607 at 600 s (106k transitions); with 2 steps of 2048: 4316
+# benchmarks/README.md, "Learning on MuJoCo"
 Ant-v5:
   <<: *mujoco-cpu
   v_min: -250.0
   v_max: 800.0
 
-# 2 steps of 2048 (4 steps of 1024 not tried on Humanoid). 2-core CPU, seeds 0 / 1: 1000 at 1680 / 1680 s,
-# 3000 at 2400 / 2040 s, 5000 at 3240 / 2520 s (391k / 259k transitions), 5168 / 5319 at 3600 s
+# 2 gradient steps of 2048 and a larger critic (benchmarks/README.md, "Learning on MuJoCo")
 Humanoid-v5:
   <<: *mujoco-cpu
   gradient_steps: 2
@@ -74,8 +53,7 @@ Humanoid-v5:
   v_max: 1000.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
 
-# Rewards of order 100 per step: scaled by the running return std into the default support.
-# 2-core CPU, seed 0, 600 s: best 63852 at 360 s, 28838 at 600 s (68k transitions): noisy, short run
+# Rewards of order 100 per step, scaled by the running return std into the support (benchmarks/README.md, "Learning on MuJoCo")
 HumanoidStandup-v5:
   <<: *mujoco-cpu
   gradient_steps: 2
@@ -86,9 +64,7 @@ HumanoidStandup-v5:
   v_max: 1250.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
 
-# EnvPool backend (pip install 'sb3-fasttd3[envpool]'): --env envpool/<task>. The same MuJoCo models
-# and settings as the gymnasium entries above (not trained separately: on Humanoid at 16 envs learn() was no
-# faster with EnvPool than with DummyVecEnv, at 64-128 envs 1.1-1.2x; see benchmarks/README.md)
+# EnvPool backend (pip install 'sb3-fasttd3[envpool]', --env envpool/<task>): the gymnasium entries' settings
 envpool/HalfCheetah-v5:
   <<: *mujoco-cpu
   learning_starts: 10000
@@ -104,10 +80,7 @@ envpool/Humanoid-v5:
   v_max: 1000.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[512, 512, 256]))"
 
-# EnvPool's port of Playground's T1 humanoid: asymmetric state / privileged_state observations.
-# CPU-sized version of the paper's Playground settings (gamma 0.97, support +-10).
-# 2-core CPU, seed 0, 1500 s (365k transitions): best 2.48, final 0.53 (standing still with zero actions
-# gives about 0.5 before falling): not learned yet at this budget; the paper trains it on a GPU with 1024 envs
+# EnvPool's port of Playground's T1 (state / privileged_state): the paper's Playground settings, CPU-sized
 envpool/T1JoystickFlatTerrain-v1: &playground-cpu
   n_timesteps: !!float 2e6
   policy: 'MultiInputPolicy'
@@ -128,10 +101,7 @@ envpool/G1JoystickFlatTerrain-v1:
 envpool/G1JoystickRoughTerrain-v1:
   <<: *playground-cpu
 
-# Playground's own T1/G1 humanoids (JAX on CPU; robot files from the packaged menagerie, no download): the EnvPool
-# port's settings, with pushes and domain randomisation off as in the reference (env_kwargs domain_randomization /
-# push_perturbations turn them on). 2-core CPU without AMX, seed 0, 600 s beside the EnvPool run: 22k transitions
-# (JAX compiled for the first 156 s), training return 0.001 against EnvPool's 0.008 (32k): neither learned yet
+# Playground's humanoids (JAX), pushes and randomisation off (benchmarks/README.md, "Playground humanoids")
 playground/T1JoystickFlatTerrain:
   <<: *playground-cpu
 
@@ -144,9 +114,7 @@ playground/G1JoystickFlatTerrain:
 playground/G1JoystickRoughTerrain:
   <<: *playground-cpu
 
-# MuJoCo Playground backend (pip install 'sb3-fasttd3[playground]', JAX): --env playground/<task>.
-# dm_control-suite tasks run offline; on CPU use env_kwargs config_overrides={"impl": "jax"} (the default).
-# 2-core CPU, seed 0: 301 at 600 s (148k transitions, JAX's first JIT of about 45 s included), still rising
+# MuJoCo Playground backend (pip install 'sb3-fasttd3[playground]'), offline dm_control-suite task (benchmarks/README.md)
 playground/CheetahRun:
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'

@@ -1,11 +1,9 @@
 # Paper-scale FastTD3 settings for one GPU (Seo et al., 2025): the paper's architecture
 # (actor 512-256-128, critic 1024-512-256, 101 atoms), batch 32768, 10240 transitions per env.
 #   python -m rl_zoo3.train --algo fasttd3 --env <id> -conf sb3_fasttd3.hyperparams.gpu --device cuda
-# Not measured yet: no GPU was available when they were written (see benchmarks/README.md).
+# Not measured yet (benchmarks/README.md, "GPU runs").
 
-# MuJoCo Playground, the paper's settings: 1024 envs, gamma 0.97, support +-10.
-# The humanoids' robot files come from the packaged menagerie (the [playground] extra), no download; pushes and
-# domain randomisation are off as in the reference (env_kwargs push_perturbations / domain_randomization).
+# Playground, the paper's settings (1024 envs, gamma 0.97, support +-10); packaged robot files, pushes off
 playground/T1JoystickFlatTerrain: &playground-gpu
   n_timesteps: !!float 1e8
   policy: 'MultiInputPolicy'

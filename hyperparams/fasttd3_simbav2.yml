@@ -3,7 +3,6 @@
 # affords, on the settings of fasttd3.yml for each task (envs, gradient steps, batch, support).
 #   python -m rl_zoo3.train --algo fasttd3 --env <id> -conf sb3_fasttd3.hyperparams.fasttd3_simbav2
 # The paper-scale recipe (batch 8192, widths 512 / 256) for GPUs: fasttd3_simbav2_gpu.yml.
-# Results against the MLP in the same harness and budgets: benchmarks/README.md ("SimbaV2").
 
 # Solved (> -250) by 20k transitions (tests/test_simba.py)
 Pendulum-v1:
@@ -15,7 +14,7 @@ Pendulum-v1:
   v_max: 0.0
   policy_kwargs: "dict(net_arch=dict(pi=[64], qf=[128, 128]), optimizer_kwargs=dict(weight_decay=0.0))"
 
-# 2-core CPU (no AMX, fp32), 600 s, seeds 0-2: 176 / -28 / 476 (20k transitions; the MLP entry 3975 / 4887 / 1058)
+# benchmarks/README.md, "SimbaV2 against the MLP"
 HalfCheetah-v5:
   n_timesteps: !!float 1e6
   policy: 'SimbaV2Policy'
@@ -27,7 +26,7 @@ HalfCheetah-v5:
   v_max: 1250.0
   policy_kwargs: &recipe "dict(net_arch=dict(pi=[128], qf=[128, 128]), learning_rate_end=3e-5, optimizer_kwargs=dict(weight_decay=0.0))"
 
-# 2-core CPU (no AMX, fp32), 1200 s, seed 0: 450 (35k transitions; the MLP entry 272)
+# benchmarks/README.md, "SimbaV2 against the MLP"
 Humanoid-v5:
   n_timesteps: !!float 3e6
   policy: 'SimbaV2Policy'

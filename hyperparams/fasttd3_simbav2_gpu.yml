@@ -2,9 +2,8 @@
 # (batch 8192, critic 512 wide x 2 blocks, actor 256 wide x 1 block, learning rate 3e-4 decayed by a
 # cosine to 3e-5, no weight decay) on the tasks and settings of fasttd3_gpu.yml.
 #   python -m rl_zoo3.train --algo fasttd3 --env <id> -conf sb3_fasttd3.hyperparams.fasttd3_simbav2_gpu --device cuda
-# Not measured yet: no GPU was available when they were written (see benchmarks/README.md).
-# Unlike the reference, the weight matrices are projected back onto the unit sphere after every
-# optimiser step (as the SimbaV2 paper prescribes).
+# Not measured yet (benchmarks/README.md, "GPU runs"). Unlike the reference, the weight matrices are projected back onto
+# the unit sphere after every optimiser step (as the SimbaV2 paper prescribes).
 
 playground/T1JoystickFlatTerrain: &playground-gpu
   n_timesteps: !!float 1e8

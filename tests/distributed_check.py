@@ -22,12 +22,11 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_fasttd3 import FastSAC, FastTD3
+from tests.helpers import DISTRIBUTED
 
 th.set_num_threads(1)
 ALGORITHMS = {"fasttd3": FastTD3, "fastsac": FastSAC}
 N_ENVS, TRANSITIONS = 2, 240
-SMALL = dict(batch_size=32, learning_starts=40, num_atoms=11, v_min=-100.0, v_max=100.0, normalize_reward=True,
-             policy_kwargs=dict(net_arch=[32, 32]), seed=3)  # fmt: skip
 
 
 def make_env():
@@ -72,10 +71,10 @@ def train(algorithm, folder: Path, start_from: str | None) -> None:
     env = make_env()
     if start_from is None:
         # (distributed=True: required here; a single process loads the checkpoint all the same)
-        model = algorithm("MlpPolicy", env, tensorboard_log=str(folder / "tb"), verbose=1, distributed=True, **SMALL)
+        model = algorithm("MlpPolicy", env, tensorboard_log=str(folder / "tb"), verbose=1, distributed=True, **DISTRIBUTED)
     else:
         model = algorithm.load(start_from, env)
-    assert model._data_parallel is not None and model._data_parallel.world_size == int(os.environ["WORLD_SIZE"])
+    assert model._ranks.world_size == int(os.environ["WORLD_SIZE"])
     identical_at_start = same_on_every_rank(model_state(model))
     # Every rank asks for checkpoints and a final save, as an unchanged single-process script does
     checkpoints = CheckpointCallback(save_freq=60, save_path=str(folder / "checkpoints"))
@@ -98,7 +97,7 @@ def train(algorithm, folder: Path, start_from: str | None) -> None:
 
 def gradient(algorithm, folder: Path) -> None:
     """The ranks' averaged critic gradient against the gradient of the loss on their batches concatenated."""
-    model = algorithm("MlpPolicy", make_env(), target_policy_noise=0.0, **SMALL)
+    model = algorithm("MlpPolicy", make_env(), target_policy_noise=0.0, **DISTRIBUTED)
     model.learn(80)
     data = model.replay_buffer.sample(model.batch_size)
     data = data._replace(weights=th.ones_like(data.weights))
@@ -106,7 +105,7 @@ def gradient(algorithm, folder: Path) -> None:
     model.critic.optimizer.zero_grad()
     model._critic_loss(data)[0].backward()
     own = [p.grad.clone() for p in params]
-    model._data_parallel.average_gradients(params)
+    model._ranks.average_gradients(params)
     averaged = [p.grad.clone() for p in params]
 
     def gathered(tensor: th.Tensor) -> th.Tensor:
@@ -135,7 +134,7 @@ class KillRankOne(BaseCallback):
 
 
 def kill(algorithm, folder: Path) -> None:
-    model = algorithm("MlpPolicy", make_env(), **SMALL)
+    model = algorithm("MlpPolicy", make_env(), **DISTRIBUTED)
     model.learn(100_000, callback=KillRankOne(at=60))
     report(finished=True)
 

@@ -4,19 +4,16 @@ import warnings
 
 import pytest
 import torch as th
-from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common import acceleration, fused
 from sb3_fasttd3.common.acceleration import CompiledFunction, cpu_has_bf16_matmul, resolve_amp
-
-SMALL = dict(batch_size=128, num_atoms=21, v_min=-200.0, v_max=50.0, learning_starts=0, policy_kwargs=dict(net_arch=[64, 64]))
+from tests.helpers import ACCELERATION, small_model
 
 
 def trained_model(**kwargs) -> FastTD3:
-    model = FastTD3("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=2, seed=0), seed=0, **{**SMALL, **kwargs})
-    model.learn(200)
-    return model
+    """:return: A FastTD3 model (ACCELERATION's arguments, overridden by ``kwargs``) trained for 200 transitions."""
+    return small_model(config=ACCELERATION, **kwargs).learn(200)
 
 
 def test_amp_resolution():
@@ -54,7 +51,7 @@ def test_bf16_and_fp32_losses_agree():
 def test_train_makes_no_host_sync(monkeypatch):
     # (gradient clipping on: its norm and scaling stay on the device too)
     model = trained_model(amp=True, max_grad_norm=1.0)
-    model._train_stats.pop()
+    model._monitor.statistics.pop()
 
     def forbidden(*args, **kwargs):
         raise AssertionError("host synchronisation in train()")
@@ -65,7 +62,7 @@ def test_train_makes_no_host_sync(monkeypatch):
     monkeypatch.undo()
     assert model._n_updates > 4
     # ...diagnostics included (read at the log dump)
-    recorded = model._train_stats.means()
+    recorded = model._monitor.statistics.means()
     for name in ("critic_grad_norm", "actor_grad_norm", "actor_tanh_saturation", "q_mean", "target_mass_below_support"):
         assert name in recorded
 

@@ -9,36 +9,10 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common.policies import resolve_observation_keys
-from tests.test_fasttd3 import both_algorithms
-from tests.test_learning import assert_learns
-from tests.test_sb3_behaviour import actor_input_size
 
-SMALL = dict(batch_size=64, num_atoms=21, v_min=-1600.0, v_max=0.0, learning_starts=32, policy_kwargs=dict(net_arch=[32, 32]))
-
-
-class NoisyPendulum(gym.ObservationWrapper):
-    """Pendulum whose actor observation ``state`` is noisy, with the true state as ``privileged_state``."""
-
-    def __init__(self, env: gym.Env, noise_std: float = 0.2):
-        super().__init__(env)
-        self.noise_std = noise_std
-        box = env.observation_space
-        self.observation_space = spaces.Dict(
-            {
-                "state": spaces.Box(-np.inf, np.inf, box.shape, np.float32),
-                "privileged_state": box,
-            }
-        )
-
-    def observation(self, observation):
-        noise = self.np_random.normal(0.0, self.noise_std, size=observation.shape)
-        return {"state": (observation + noise).astype(np.float32), "privileged_state": observation}
-
-
-def noisy_pendulum(n_envs: int = 2, seed: int = 0, noise_std: float = 0.2):
-    return make_vec_env(
-        "Pendulum-v1", n_envs=n_envs, seed=seed, wrapper_class=NoisyPendulum, wrapper_kwargs={"noise_std": noise_std}
-    )
+# (tests/test_regression.py and tests/fixtures/make_checkpoints.py import noisy_pendulum from here)
+from tests.envs import ImageDictEnv, NoisyPendulum, TransitionRecorder, noisy_pendulum, recorded
+from tests.helpers import SMALL_PENDULUM, actor_input_size, assert_learns, both_algorithms, reference_n_step, small_model
 
 
 def test_key_resolution():
@@ -70,7 +44,7 @@ def test_key_resolution():
 
 @both_algorithms
 def test_actor_never_sees_critic_only_keys(algorithm):
-    model = algorithm("MultiInputPolicy", noisy_pendulum(), seed=0, **SMALL)
+    model = small_model(noisy_pendulum(), algorithm, config=SMALL_PENDULUM)
     assert (model.policy.actor_keys, model.policy.critic_only_keys) == (["state"], ["privileged_state"])
     model.learn(200)
     # Inputs: the actor reads 3 features, the critic 3 + 3 (+1 action)
@@ -91,13 +65,36 @@ def test_actor_never_sees_critic_only_keys(algorithm):
     assert not th.allclose(q, q_perturbed)
 
 
-def test_buffer_stores_each_key_once_and_n_step_works():
-    model = FastTD3("MultiInputPolicy", noisy_pendulum(), seed=0, n_steps=3, **SMALL)
+def test_buffer_stores_each_key_once_and_samples_the_n_step_transitions_of_every_key():
+    env = make_vec_env("Pendulum-v1", n_envs=2, seed=0, wrapper_class=lambda env: TransitionRecorder(NoisyPendulum(env)))
+    model = small_model(env, config=SMALL_PENDULUM, n_steps=3)  # noisy_pendulum(), recorded
     model.learn(120)
-    stored = model.replay_buffer.observations
+    buffer = model.replay_buffer
+    stored = buffer.observations
     assert set(stored) == {"state", "privileged_state"}
-    assert all(tensor.shape[:2] == (2, model.replay_buffer.buffer_size) for tensor in stored.values())
-    assert model._n_updates > 0
+    assert all(tensor.shape[:2] == (2, buffer.buffer_size) for tensor in stored.values())
+    # Each sampled transition against the env's own record: both keys of its observation and of its observation
+    # n_steps later, the discounted sum of its rewards until then, and the discount gamma^n_steps (fewer for the
+    # newest transitions, and where learn()'s reset interrupted the episodes)
+    histories = recorded(env)
+    index_of = {tuple(obs["state"].tolist()): (env_index, i) for env_index, history in enumerate(histories)
+                for i, obs in enumerate(history.observations)}  # fmt: skip
+    samples = buffer.sample(2 * 500)
+    checked = set()
+    for row in th.nonzero(samples.weights == 1.0).flatten().tolist():
+        env_index, index = index_of[tuple(samples.observations["state"][row].tolist())]
+        history = histories[env_index]
+        expected_return, next_index, expected_discount = reference_n_step(history.transitions, index, 3, model.gamma)
+        for key in ("state", "privileged_state"):
+            assert np.array_equal(samples.observations[key][row].numpy(), history.observations[index][key])
+            assert np.array_equal(samples.next_observations[key][row].numpy(), history.next_observations[next_index][key])
+        assert samples.rewards[row].item() == pytest.approx(expected_return, rel=1e-5, abs=1e-4)
+        assert samples.discounts[row].item() == pytest.approx(expected_discount, rel=1e-6)
+        checked.add((env_index, index))
+    # Every transition was drawn (60 per env), all but the two newest of each env with a whole n-step target
+    assert len(checked) == 2 * 60
+    discounts = [reference_n_step(history.transitions, i, 3, model.gamma)[2] for history in histories for i in range(60)]
+    assert discounts.count(model.gamma**3) == 2 * 58
 
 
 def test_symmetric_dict_observations():
@@ -108,7 +105,7 @@ def test_symmetric_dict_observations():
             spaces.Dict({"angle": spaces.Box(-1, 1, (2,)), "velocity": spaces.Box(-8, 8, (1,))}),
         )
 
-    model = FastTD3("MultiInputPolicy", make_vec_env(env_fn, n_envs=2, seed=0), seed=0, **SMALL)
+    model = small_model(make_vec_env(env_fn, n_envs=2, seed=0), config=SMALL_PENDULUM)
     assert model.policy.actor_keys == ["angle", "velocity"] and model.policy.critic_only_keys == []
     assert set(model.policy.obs_normalizer.normalizers) == {"angle", "velocity"}
     model.learn(100)
@@ -117,26 +114,13 @@ def test_symmetric_dict_observations():
 
 @both_algorithms
 def test_save_load_keeps_keys_and_normalizers(tmp_path, algorithm):
-    model = algorithm("MultiInputPolicy", noisy_pendulum(), seed=0, **SMALL)
+    model = small_model(noisy_pendulum(), algorithm, config=SMALL_PENDULUM)
     model.learn(100)
     model.save(tmp_path / "model.zip")
     loaded = algorithm.load(tmp_path / "model.zip")
     assert (loaded.policy.actor_keys, loaded.policy.critic_only_keys) == (["state"], ["privileged_state"])
     for key, value in model.policy.state_dict().items():
         assert th.equal(value, loaded.policy.state_dict()[key]), key
-
-
-class ImageDictEnv(gym.Env):
-    observation_space = spaces.Dict(
-        {"state": spaces.Box(-1, 1, (3,), np.float32), "camera": spaces.Box(0, 255, (16, 16, 3), np.uint8)}
-    )
-    action_space = spaces.Box(-1, 1, (1,), np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        return self.observation_space.sample(), 0.0, False, False, {}
 
 
 def test_bad_dict_spaces_are_refused_naming_the_key():

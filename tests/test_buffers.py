@@ -1,7 +1,6 @@
 """The device replay buffer against a plain-Python reference of n-step transitions."""
 
 import pickle
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -12,34 +11,11 @@ from hypothesis import strategies as st
 
 from sb3_fasttd3.common import buffers
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer
+from tests.envs import Transition
+from tests.helpers import reference_n_step
 
 OBS_SPACE = spaces.Box(-np.inf, np.inf, (2,), np.float32)  # [unique observation id, env index]
 ACTION_SPACE = spaces.Box(-1, 1, (1,), np.float32)
-
-
-@dataclass
-class Transition:
-    obs_id: int
-    reward: float
-    next_obs_id: int
-    terminated: bool
-    truncated: bool
-
-
-def reference_n_step(history: list[Transition], index: int, n_steps: int, gamma: float):
-    """n-step target of ``history[index]`` from the plain list of one env's transitions."""
-    ret, last = 0.0, index
-    for k in range(n_steps):
-        if index + k >= len(history):
-            break  # the newest transition: bootstrap from the latest observation
-        transition = history[index + k]
-        ret += gamma**k * transition.reward
-        last = index + k
-        if transition.terminated or transition.truncated:
-            break
-    k_eff = last - index + 1
-    discount = 0.0 if history[last].terminated else gamma**k_eff
-    return ret, history[last].next_obs_id, discount
 
 
 class RandomEpisodes:

@@ -3,7 +3,6 @@ The training diagnostics logged under ``train/``: each statistic against values 
 by a plain-Python reference, and their presence in a short run's logs.
 """
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -11,12 +10,13 @@ from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.logger import Logger
 
 from sb3_fasttd3 import FastSAC, FastTD3
 from sb3_fasttd3.common.diagnostics import EpisodeValueTracker, clip_gradients, normalizer_statistics, tanh_saturation
 from sb3_fasttd3.common.normalization import ObservationNormalizer
 from sb3_fasttd3.common.utils import DeviceMeans
+from tests.envs import ConstantRewardEnv
+from tests.helpers import RecordingLogger
 
 
 def test_tanh_saturation_counts_pre_tanh_values_beyond_the_threshold():
@@ -106,34 +106,6 @@ def test_device_means_weighted_statistics():
     means.add_weighted("episode_return", th.tensor(8.0), th.tensor(1.0))
     assert means.pop() == {"loss": 2.0, "episode_return": 5.0}
     assert means.means() == {}
-
-
-class ConstantRewardEnv(gym.Env):
-    """Reward 1 at every step, episodes of exactly ``length`` steps (terminated)."""
-
-    def __init__(self, length: int = 20):
-        self.observation_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self.length, self.t = length, 0
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.t = 0
-        return self.np_random.uniform(-1, 1, 3).astype(np.float32), {}
-
-    def step(self, action):
-        self.t += 1
-        return self.np_random.uniform(-1, 1, 3).astype(np.float32), 1.0, self.t >= self.length, False, {}
-
-
-class RecordingLogger(Logger):
-    def __init__(self):
-        super().__init__(folder=None, output_formats=[])
-        self.dumps: list[dict[str, float]] = []
-
-    def dump(self, step: int = 0) -> None:
-        self.dumps.append(dict(self.name_to_value))
-        super().dump(step)
 
 
 @pytest.mark.parametrize("algorithm", [FastTD3, FastSAC])

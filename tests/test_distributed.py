@@ -14,7 +14,8 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_fasttd3 import FastSAC, FastTD3
-from tests.distributed_check import SMALL, TRANSITIONS, digest, make_env, model_state
+from tests.distributed_check import TRANSITIONS, digest, make_env, model_state
+from tests.helpers import DISTRIBUTED
 
 CHECK = Path(__file__).resolve().parent / "distributed_check.py"
 REPOSITORY = CHECK.parent.parent
@@ -88,7 +89,7 @@ def test_ranks_stay_identical_only_rank_0_writes_and_checkpoints_move_between_ru
 
     # The distributed checkpoint in a single process: the ranks' model, exactly
     loaded = algorithm.load(first / "model.zip", make_env())
-    assert loaded._data_parallel is None
+    assert loaded._ranks.world_size == 1
     assert digest(model_state(loaded)) == rank_0["digest"]
     # ... which trains on its own and saves a single-process checkpoint
     loaded.learn(80, reset_num_timesteps=False)
@@ -106,7 +107,7 @@ def test_ranks_stay_identical_only_rank_0_writes_and_checkpoints_move_between_ru
 @pytest.mark.slow
 def test_averaged_gradient_is_the_gradient_of_the_concatenated_batch(tmp_path):
     rank_0, rank_1 = results(launch("gradient", "fasttd3", tmp_path))
-    assert rank_0["batch"] == 2 * SMALL["batch_size"]
+    assert rank_0["batch"] == 2 * DISTRIBUTED["batch_size"]
     # Each rank's own gradient is not the concatenated batch's; the average is, to float32 rounding
     assert rank_0["own_relative_error"] > 1e-3 and rank_1["own_relative_error"] > 1e-3
     assert rank_0["relative_error"] < 1e-5 and rank_1["relative_error"] < 1e-5
@@ -125,9 +126,9 @@ def test_a_killed_rank_makes_the_other_fail_clearly_instead_of_hanging(tmp_path)
 
 def test_a_single_process_ignores_distributed_auto_and_refuses_distributed_true():
     env = make_vec_env("Pendulum-v1", n_envs=2)
-    assert FastTD3("MlpPolicy", env, **SMALL)._data_parallel is None
+    assert FastTD3("MlpPolicy", env, **DISTRIBUTED)._ranks.world_size == 1
     with pytest.raises(ValueError, match="distributed=True needs several ranks: launch with torchrun"):
-        FastTD3("MlpPolicy", env, distributed=True, **SMALL)
+        FastTD3("MlpPolicy", env, distributed=True, **DISTRIBUTED)
 
 
 def test_a_partial_torchrun_environment_is_refused_with_what_is_missing(monkeypatch):
@@ -136,5 +137,5 @@ def test_a_partial_torchrun_environment_is_refused_with_what_is_missing(monkeypa
     monkeypatch.delenv("MASTER_ADDR", raising=False)
     monkeypatch.delenv("MASTER_PORT", raising=False)
     with pytest.raises(ValueError, match="MASTER_ADDR, MASTER_PORT are not set: launch with torchrun"):
-        FastTD3("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=2), **SMALL)
+        FastTD3("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=2), **DISTRIBUTED)
     assert not th.distributed.is_initialized()

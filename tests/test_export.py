@@ -12,9 +12,8 @@ from gymnasium import spaces
 
 from sb3_fasttd3 import FastSAC, FastTD3
 from sb3_fasttd3.export import export_onnx, export_torchscript, exported_inputs
-from tests.test_asymmetric import noisy_pendulum
-from tests.test_fasttd3 import SMALL, pendulum
-from tests.test_sb3_behaviour import space_env
+from tests.envs import noisy_pendulum, pendulum, space_env
+from tests.helpers import SMALL, SMALL_SIMBA, SMALL_SPACE_ENV, small_model
 
 MIXED = spaces.Dict(
     {
@@ -52,24 +51,13 @@ def exported_actions(kind: str, path, model, obs) -> np.ndarray:
 
 
 def make_model(algorithm, observations: str, policy: str):
-    kwargs = {**SMALL, "learning_starts": 20}
-    if policy == "SimbaV2Policy":
-        kwargs["policy_kwargs"] = dict(net_arch=dict(pi=[32], qf=[32]))
+    config = SMALL_SIMBA if policy == "SimbaV2Policy" else SMALL
     if observations == "flat":
-        return algorithm(policy, pendulum(), seed=0, **kwargs)
+        return small_model(pendulum(), algorithm, policy=policy, config=config, learning_starts=20)
     if observations == "asymmetric":
-        return algorithm(
-            policy.replace("Policy", "MultiInputPolicy") if policy != "MlpPolicy" else "MultiInputPolicy",
-            noisy_pendulum(),
-            seed=0,
-            **kwargs,
-        )
-    return algorithm(
-        "MultiInputPolicy",
-        space_env(MIXED, spaces.Box(-2.0, 3.0, (2, 2), np.float32)),
-        seed=0,
-        **{**kwargs, "v_min": -20.0, "v_max": 5.0},
-    )
+        policy = policy.replace("Policy", "MultiInputPolicy") if policy != "MlpPolicy" else "MultiInputPolicy"
+        return small_model(noisy_pendulum(), algorithm, policy=policy, config=config, learning_starts=20)
+    return small_model(space_env(MIXED, spaces.Box(-2.0, 3.0, (2, 2), np.float32)), algorithm, config=SMALL_SPACE_ENV)
 
 
 @pytest.mark.parametrize("kind", ["torchscript", "onnx"])

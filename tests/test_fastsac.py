@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3.common.logger import Logger
 
 from sb3_fasttd3 import FastSAC
 from sb3_fasttd3.common.buffers import DeviceReplaySamples
 from sb3_fasttd3.fastsac.policies import squashed_gaussian_log_prob
-from tests.test_fasttd3 import SMALL, RecordingWriter, counter_env, pendulum
+from tests.envs import counter_env, pendulum
+from tests.helpers import SMALL, RecordingLogger, small_model
 
 
 def test_the_entropy_regularised_target_on_a_hand_worked_case():
@@ -64,24 +64,65 @@ def test_squashed_gaussian_log_prob_matches_torch_distributions(seed):
 
 
 def test_the_temperature_is_learned_toward_the_target_entropy():
-    writer = RecordingWriter()
-    model = FastSAC("MlpPolicy", counter_env(n_envs=2, max_steps=5), seed=0, learning_starts=20, **SMALL)
+    logger = RecordingLogger()
+    model = small_model(counter_env(n_envs=2, max_steps=5), FastSAC, learning_starts=20)
     assert model.target_entropy == -1.0  # "auto": -dim(A)
     assert model.log_ent_coef.exp().item() == pytest.approx(0.001)  # "auto_0.001", the FastSAC authors' start
-    model.set_logger(Logger(folder=None, output_formats=[writer]))
+    model.set_logger(logger)
     model.learn(300, log_interval=1)
     assert model.log_ent_coef.exp().item() != pytest.approx(0.001)
-    values = [dump["train/ent_coef"] for dump in writer.dumps if "train/ent_coef" in dump]
+    values = logger.values("train/ent_coef")
     assert values and all(np.isfinite(values))
     # A fixed temperature has no optimiser and does not move
-    fixed = FastSAC("MlpPolicy", pendulum(), seed=0, learning_starts=20, ent_coef=0.05, **SMALL)
+    fixed = small_model(pendulum(), FastSAC, learning_starts=20, ent_coef=0.05)
     fixed.learn(100)
     assert fixed.ent_coef_optimizer is None and fixed._current_ent_coef().item() == pytest.approx(0.05)
     assert FastSAC("MlpPolicy", pendulum(), ent_coef="auto", **SMALL).log_ent_coef.exp().item() == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("target_entropy, direction", [(5.0, 1.0), (-20.0, -1.0)], ids=["above", "below"])
+def test_the_temperature_rises_toward_a_target_above_the_entropy_and_falls_toward_one_below(
+    monkeypatch, target_entropy, direction
+):
+    # SB3's temperature step: Adam on -log(alpha) * (log pi(a|s) + target_entropy), whose gradient is
+    # -(mean log pi + target_entropy). A squashed action in [-1, 1] has an entropy of at most log 2, and here of
+    # more than -20 (log std >= -5, and the counter env's best action is 0, far from the squashing's ends)
+    model = small_model(counter_env(n_envs=2, max_steps=5), FastSAC, learning_starts=20, target_entropy=target_entropy)
+    steps = []  # log(alpha) before each step of the temperature's optimiser, its gradient, log(alpha) after it
+    real_step = model.ent_coef_optimizer.step
+
+    def recorded_step(*args, **kwargs):
+        before, gradient = model.log_ent_coef.item(), model.log_ent_coef.grad.item()
+        result = real_step(*args, **kwargs)
+        steps.append((before, gradient, model.log_ent_coef.item()))
+        return result
+
+    monkeypatch.setattr(model.ent_coef_optimizer, "step", recorded_step)
+    logger = RecordingLogger()
+    model.set_logger(logger)
+    model.learn(300, log_interval=1)
+    assert len(steps) == model._n_updates // model.policy_delay > 100
+    before, gradients, after = (np.array(column) for column in zip(*steps))
+    # Above the policy's entropy, the gradient is below -(target_entropy - log 2); below it, above -(target_entropy + 20)
+    assert np.all(-direction * gradients > 0.0)
+    if direction > 0:
+        assert np.all(gradients < -(target_entropy - math.log(2.0)) + 0.5)
+    # Every step moves log(alpha) the same way; the first by Adam's first step, the learning rate
+    assert np.all(direction * (after - before) > 0.0) and np.array_equal(after[:-1], before[1:])
+    assert after[0] - before[0] == pytest.approx(direction * model.learning_rate, rel=1e-3)
+    # ...and Adam's steps from these gradients give the whole trajectory
+    log_alpha = th.tensor(math.log(0.001), requires_grad=True)
+    reference = th.optim.Adam([log_alpha], lr=model.learning_rate)
+    for gradient in gradients:
+        log_alpha.grad = th.tensor(gradient, dtype=th.float32)
+        reference.step()
+    assert log_alpha.item() == pytest.approx(after[-1], abs=1e-6)
+    logged = logger.values("train/ent_coef")
+    assert len(logged) > 10 and np.all(direction * np.diff(logged) > 0.0)
+
+
 def test_deterministic_predict_is_the_mean_and_exploration_samples():
-    model = FastSAC("MlpPolicy", pendulum(), seed=0, learning_starts=0, **SMALL)
+    model = small_model(pendulum(), FastSAC, learning_starts=0)
     model.learn(40)
     obs = np.random.default_rng(0).normal(size=(32, 3)).astype(np.float32)
     with th.no_grad():
@@ -110,7 +151,7 @@ def test_bad_arguments_are_refused_before_the_env_is_made(kwargs, message):
 
 
 def test_target_update_interval():
-    model = FastSAC("MlpPolicy", pendulum(), seed=0, learning_starts=0, gradient_steps=1, target_update_interval=4, **SMALL)
+    model = small_model(pendulum(), FastSAC, learning_starts=0, gradient_steps=1, target_update_interval=4)
     before = [p.clone() for p in model.critic_target.parameters()]
     model.learn(6)  # three gradient steps: no target update yet
     assert model._n_updates == 3 and all(th.equal(a, b) for a, b in zip(before, model.critic_target.parameters()))

@@ -8,74 +8,19 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from gymnasium.wrappers import TimeLimit
 from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.logger import KVWriter, Logger
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_fasttd3
 from sb3_fasttd3 import FastSAC, FastTD3
 from sb3_fasttd3.common import buffers
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer
-from tests.envs import CounterEnv, ImageEnv
 
-SMALL = dict(
-    batch_size=64,
-    num_atoms=11,
-    v_min=-100.0,
-    v_max=100.0,
-    policy_kwargs=dict(net_arch=[32, 32]),
-)
-
-
-def pendulum(n_envs: int = 2, seed: int = 0):
-    return make_vec_env("Pendulum-v1", n_envs=n_envs, seed=seed)
-
-
-def small_model(env=None, seed: int = 0, algorithm=FastTD3, **kwargs):
-    return algorithm("MlpPolicy", pendulum() if env is None else env, seed=seed, **{**SMALL, **kwargs})
-
-
-#: The SB3 behaviours hold for both algorithms of the package
-both_algorithms = pytest.mark.parametrize("algorithm", [FastTD3, FastSAC], ids=["FastTD3", "FastSAC"])
-
-
-def counter_env(n_envs: int = 2, max_steps: int = 5, **env_kwargs) -> DummyVecEnv:
-    """Counter envs; ``env_kwargs`` apply to env index 1 only."""
-
-    def make(index):
-        return lambda: Monitor(TimeLimit(CounterEnv(**(env_kwargs if index == 1 else {})), max_steps))
-
-    return DummyVecEnv([make(i) for i in range(n_envs)])
-
-
-def assert_same_state(a, b) -> None:
-    """Exact equality of nested state dicts / tensors."""
-    if isinstance(a, dict):
-        assert a.keys() == b.keys()
-        for key in a:
-            assert_same_state(a[key], b[key])
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b)
-        for x, y in zip(a, b):
-            assert_same_state(x, y)
-    elif isinstance(a, th.Tensor):
-        assert th.equal(a.cpu(), b.cpu())
-    else:
-        assert a == b
-
-
-class RecordingWriter(KVWriter):
-    def __init__(self):
-        self.dumps: list[dict] = []
-
-    def write(self, key_values, key_excluded, step=0):
-        self.dumps.append(dict(key_values))
-
+# (tests/test_regression.py and tests/test_sb3_parity.py import counter_env, SMALL, both_algorithms and pendulum from here)
+from tests.envs import ImageEnv, TransitionRecorder, counter_env, pendulum, recorded
+from tests.helpers import SMALL, RecordingLogger, assert_same_state, both_algorithms, changed, parameters, small_model
 
 # ---------------------------------------------------------------------------------------- basics
 
@@ -89,7 +34,7 @@ def test_package_exports():
 def test_paper_defaults():
     model = FastTD3("MlpPolicy", pendulum(n_envs=4))
     assert (model.batch_size, model.tau, model.gamma, model.gradient_steps, model.policy_delay) == (32768, 0.1, 0.99, 2, 2)
-    assert (model.num_atoms, model.v_min, model.v_max, model.std_min, model.std_max) == (101, -250.0, 250.0, 0.001, 0.4)
+    assert (model.num_atoms, model.v_min, model.v_max, model.std_min, model.std_max) == (101, "auto", "auto", 0.001, 0.4)
     # None means per env, resolved once the number of envs is known
     assert model.buffer_size == 10240 * 4 and model.learning_starts == 10 * 4
     assert [layer.out_features for layer in model.actor.mu if isinstance(layer, th.nn.Linear)] == [512, 256, 128, 1]
@@ -147,7 +92,7 @@ def test_same_seed_same_result(algorithm):
 
 
 def test_truncated_transitions_keep_the_true_final_observation():
-    model = FastTD3("MlpPolicy", counter_env(n_envs=2, max_steps=5), learning_starts=0, seed=0, **SMALL)
+    model = small_model(counter_env(n_envs=2, max_steps=5), learning_starts=0)
     model.learn(2 * 12)
     buffer = model.replay_buffer
     obs = buffer.observations["observation"]
@@ -236,7 +181,7 @@ def test_save_load_round_trip_is_exact(tmp_path, algorithm):
     # Device tensors and compiled callables are not pickled into the zip's data
     with zipfile.ZipFile(tmp_path / "model.zip") as archive:
         data = json.loads(archive.read("data"))
-    unpickled = {"_last_obs_tensor", "_train_stats", "_episode_values", "exploration_std", "log_ent_coef", "actor", "critic"}
+    unpickled = {"_last_obs_tensor", "_monitor", "exploration_std", "log_ent_coef", "actor", "critic"}
     assert not unpickled & data.keys()
 
 
@@ -332,17 +277,22 @@ def test_callback_returning_false_stops_training(algorithm):
 
 
 @both_algorithms
-def test_logger_keys_and_progress_bar(algorithm):
-    writer = RecordingWriter()
+@pytest.mark.parametrize("progress_bar", [True, False])
+def test_logger_keys_and_progress_bar(capsys, progress_bar, algorithm):
+    logger = RecordingLogger()
     model = small_model(algorithm=algorithm, env=counter_env(n_envs=2, max_steps=5), learning_starts=0)
-    model.set_logger(Logger(folder=None, output_formats=[writer]))
-    model.learn(60, log_interval=2, progress_bar=True)
-    keys = set().union(*writer.dumps)
+    model.set_logger(logger)
+    capsys.readouterr()
+    model.learn(60, log_interval=2, progress_bar=progress_bar)
     expected = {"train/critic_loss", "train/actor_loss", "train/q_mean", "train/n_updates", "rollout/ep_rew_mean", "time/fps"}
     if algorithm is FastSAC:  # SB3 SAC's keys
         expected |= {"train/ent_coef", "train/ent_coef_loss"}
-    assert expected <= keys
-    assert all(np.isfinite(dump["train/critic_loss"]) for dump in writer.dumps if "train/critic_loss" in dump)
+    assert expected <= logger.logged_keys()
+    assert all(np.isfinite(logger.values("train/critic_loss")))
+    # SB3's (rich) progress bar, complete at the end, is printed only when asked for (the logger prints nothing)
+    output = "".join(capsys.readouterr())
+    bar = ("100%", "60/60", "\u2501")  # the bar is a line of "heavy horizontal" box characters
+    assert all(part in output for part in bar) if progress_bar else not any(part in output for part in bar), output
 
 
 @both_algorithms
@@ -363,6 +313,46 @@ def test_cosine_learning_rate_schedule(algorithm):
         small_model(algorithm=algorithm, learning_rate=lambda _: 1e-3, policy_kwargs=dict(learning_rate_end=1e-5))
 
 
+def twin_margin_changes(model, steps: int = 10) -> list[float]:
+    """
+    Makes the target of twin 0 put its mass on the support's lowest atom and that of twin 1 on its highest, trains
+    ``steps`` gradient steps, and returns each twin's change of ``logit(highest atom) - logit(lowest atom)`` (mean
+    over a batch): with clipped double Q both twins learn the pessimistic target (both fall), without it each twin
+    learns its own (twin 1 rises).
+    """
+    data = model.replay_buffer.sample(model.batch_size)
+
+    def margins() -> th.Tensor:
+        with th.no_grad():
+            logits = model.critic(model.policy.obs_normalizer(data.observations), data.actions)  # [twins, batch, atoms]
+        return (logits[..., -1] - logits[..., 0]).mean(dim=1)
+
+    before = margins()
+    for _ in range(steps):
+        with th.no_grad():
+            for twin, atom in ((0, 0), (1, -1)):
+                output = [m for m in model.critic_target.q_networks[twin].modules() if isinstance(m, th.nn.Linear)][-1]
+                output.weight.zero_()
+                output.bias.fill_(-20.0)
+                output.bias[atom] = 20.0
+        model.train(gradient_steps=1, batch_size=model.batch_size)
+    return (margins() - before).tolist()
+
+
+def reward_scale_reference(recorders, gamma: float, max_abs_return: float) -> float:
+    """:return: 1 / the std of the discounted returns of every env and step (bounded so that the largest fits)."""
+    returns = []
+    for recorder in recorders:
+        discounted = 0.0
+        for transition in recorder.transitions:
+            discounted = gamma * discounted + transition.reward
+            returns.append(discounted)
+            if transition.terminated or transition.truncated:
+                discounted = 0.0
+    returns = np.array(returns)
+    return 1.0 / max(returns.std() + 1e-8, np.abs(returns).max() / max_abs_return)
+
+
 @both_algorithms
 @pytest.mark.parametrize(
     "kwargs",
@@ -373,14 +363,63 @@ def test_cosine_learning_rate_schedule(algorithm):
         dict(normalize_obs=False),
         dict(train_freq=3, gradient_steps=-1),
     ],
+    ids=lambda kwargs: ",".join(f"{key}={value}" for key, value in kwargs.items()),
 )
 def test_variants_train(kwargs, algorithm):
-    writer = RecordingWriter()
-    model = small_model(algorithm=algorithm, learning_starts=20, **kwargs)
-    model.set_logger(Logger(folder=None, output_formats=[writer]))
-    model.learn(420, log_interval=1)
-    losses = [dump["train/critic_loss"] for dump in writer.dumps if "train/critic_loss" in dump]
+    # Every variant trains, and does what it names (each check below also holds, the other way, for the others)
+    n_envs, learning_starts, total = 2, 20, 420
+    logger = RecordingLogger()
+    env = make_vec_env("Pendulum-v1", n_envs=n_envs, seed=0, wrapper_class=TransitionRecorder)  # pendulum(), recorded
+    model = small_model(env, algorithm, learning_starts=learning_starts, **kwargs)
+    model.set_logger(logger)
+    actor, critic = parameters(model.actor), parameters(model.critic)
+    model.learn(total, log_interval=1)
+    losses = logger.values("train/critic_loss") + logger.values("train/actor_loss")
     assert losses and np.all(np.isfinite(losses))
+    assert changed(actor, model.actor) and changed(critic, model.critic)
+    recorders = recorded(env)
+
+    # train_freq / gradient_steps: gradient_steps after each rollout of train_freq vector steps past learning_starts,
+    # -1 meaning as many as the rollout's transitions
+    train_freq, gradient_steps = kwargs.get("train_freq", 1), kwargs.get("gradient_steps", 2)
+    rollout = train_freq * n_envs
+    trained_rollouts = sum(1 for end in range(rollout, total + 1, rollout) if end > learning_starts)
+    assert model._n_updates == (gradient_steps if gradient_steps >= 0 else rollout) * trained_rollouts
+
+    # n_steps: the sampled discounts are gamma^k, k <= n_steps (Pendulum never terminates), mostly gamma^n_steps
+    n_steps = kwargs.get("n_steps", 1)
+    discounts, counts = th.unique(model.replay_buffer.sample(4000).discounts, return_counts=True)
+    powers = [model.gamma**k for k in range(1, n_steps + 1)]
+    assert all(any(value == pytest.approx(power) for power in powers) for value in discounts.tolist())
+    assert discounts[counts.argmax()].item() == pytest.approx(powers[-1])
+
+    # normalize_reward: the rewards are scaled by 1 / the std of the discounted returns (logged as train/reward_scale)
+    if kwargs.get("normalize_reward", False):
+        expected = reward_scale_reference(recorders, model.gamma, min(abs(model.v_min), abs(model.v_max)))
+        assert model.reward_scaler.scale().item() == pytest.approx(expected, rel=1e-4)
+        assert logger.values("train/reward_scale") and all(0.0 < value < 1.0 for value in logger.values("train/reward_scale"))
+    else:
+        assert "train/reward_scale" not in logger.logged_keys()
+
+    # normalize_obs: the networks see the observations standardised by the statistics of every observation acted on
+    obs = np.concatenate([np.stack(recorder.observations) for recorder in recorders])
+    normalized = model.policy.obs_normalizer(th.as_tensor(obs)).numpy()
+    if kwargs.get("normalize_obs", True):
+        assert list(model.policy.obs_normalizer.normalizers) == ["observation"]
+        statistics = model.policy.obs_normalizer.normalizers["observation"]
+        assert statistics.count.item() == total
+        np.testing.assert_allclose(statistics.mean.numpy(), obs.mean(axis=0), atol=1e-5)
+        np.testing.assert_allclose(statistics.var.numpy(), obs.var(axis=0), rtol=1e-3)
+        np.testing.assert_allclose(normalized.mean(axis=0), 0.0, atol=1e-4)
+        assert "train/obs_std_min" in logger.logged_keys()
+    else:
+        assert len(model.policy.obs_normalizer.normalizers) == 0 and np.array_equal(normalized, obs)
+        assert "train/obs_std_min" not in logger.logged_keys()
+
+    # use_cdq: with clipped double Q, both twins learn the target of the pessimistic twin; without, each its own
+    low_twin, high_twin = twin_margin_changes(model)
+    assert low_twin < 0.0
+    assert high_twin > 0.0 if not kwargs.get("use_cdq", True) else high_twin < 0.0
 
 
 # ---------------------------------------------------------------------------------------- bad input

@@ -14,7 +14,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from gymnasium import spaces
 from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -26,7 +25,8 @@ from sb3_fasttd3.common import checkpoints, env_state
 from sb3_fasttd3.common.checkpoints import CheckpointError
 from sb3_fasttd3.common.health import TrainingDivergedError
 from sb3_fasttd3.envs import BatchedPendulumEnv
-from tests.test_fasttd3 import SMALL, assert_same_state, pendulum
+from tests.envs import UnboundedActionEnv, pendulum
+from tests.helpers import SMALL, assert_same_state, small_model
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 
@@ -48,6 +48,7 @@ def resume_run(mode: str, case: str, folder: Path) -> str:
         "fasttd3-pendulum-fp32",
         "fasttd3-tensor-bf16",
         "fastsac-pendulum-fp32",
+        "fasttd3-pendulum-fitted-support",
         pytest.param("fasttd3-halfcheetah-fp32", marks=pytest.mark.slow),
     ],
 )
@@ -62,7 +63,7 @@ def test_a_run_saved_and_resumed_in_a_fresh_process_is_the_uninterrupted_run(tmp
 
 
 def test_a_resume_without_the_envs_state_resets_them_and_says_so(tmp_path):
-    model = small_sac_or_td3(FastTD3, env=make_vec_env("Pendulum-v1", n_envs=2))
+    model = small_model(make_vec_env("Pendulum-v1", n_envs=2), FastTD3, learning_starts=20)
     model.learn(60)
     model.save(tmp_path / "model.zip")
     other_env = DummyVecEnv([lambda: gym.wrappers.TimeLimit(gym.make("Pendulum-v1").unwrapped, 200)] * 2)  # other wrappers
@@ -75,7 +76,7 @@ def test_a_resume_without_the_envs_state_resets_them_and_says_so(tmp_path):
 
 def test_the_envs_state_is_saved_compressed_and_old_uncompressed_snapshots_still_restore(tmp_path):
     env = make_vec_env("HalfCheetah-v5", n_envs=4, seed=0)
-    model = small_sac_or_td3(FastTD3, env=env)
+    model = small_model(env, FastTD3, learning_starts=20)
     model.learn(80)
     model.save(tmp_path / "model.zip")
     # About 40 kB an env (a raw MjData is about 0.7 MB, and SB3 wrote the dict a second time as text: 11 MB here)
@@ -91,16 +92,12 @@ def test_the_envs_state_is_saved_compressed_and_old_uncompressed_snapshots_still
         assert restored.get_wrapper_attr("_elapsed_steps") == original.get_wrapper_attr("_elapsed_steps")
 
 
-def small_sac_or_td3(algorithm, env=None, **kwargs):
-    return algorithm("MlpPolicy", pendulum() if env is None else env, seed=0, **{"learning_starts": 20, **SMALL, **kwargs})
-
-
 # ---------------------------------------------------------------------------------------- safe checkpoints
 
 
 @pytest.mark.parametrize("fault", ["rename", "write"])
 def test_a_crash_during_a_save_leaves_the_previous_file_intact(tmp_path, monkeypatch, fault):
-    model = small_sac_or_td3(FastTD3)
+    model = small_model(algorithm=FastTD3, learning_starts=20)
     model.learn(40)
     model.save(tmp_path / "model")  # SB3 adds the .zip suffix
     model.save_replay_buffer(tmp_path / "buffer")
@@ -137,7 +134,7 @@ def test_a_crash_during_a_save_leaves_the_previous_file_intact(tmp_path, monkeyp
 
 
 def test_damaged_or_foreign_files_are_refused_saying_what_they_are(tmp_path):
-    model = small_sac_or_td3(FastTD3)
+    model = small_model(algorithm=FastTD3, learning_starts=20)
     model.learn(40)
     model.save(tmp_path / "model.zip")
     model.save_replay_buffer(tmp_path / "buffer.pkl")
@@ -147,7 +144,7 @@ def test_damaged_or_foreign_files_are_refused_saying_what_they_are(tmp_path):
     with zipfile.ZipFile(tmp_path / "other.zip", "w") as archive:
         archive.writestr("something", "else")
     TD3("MlpPolicy", "Pendulum-v1", buffer_size=100).save(tmp_path / "td3.zip")
-    small_sac_or_td3(FastSAC).save(tmp_path / "fastsac.zip")
+    small_model(algorithm=FastSAC, learning_starts=20).save(tmp_path / "fastsac.zip")
     cases = [
         ("truncated.zip", "truncated or damaged checkpoint"),
         ("junk.zip", "is not a checkpoint: not a zip file"),
@@ -250,7 +247,7 @@ def test_ctrl_c_during_a_gradient_step_waits_for_its_end(monkeypatch, python_sig
 
 
 def test_checkpoint_callback_files_resume_training(tmp_path):
-    model = small_sac_or_td3(FastTD3)
+    model = small_model(algorithm=FastTD3, learning_starts=20)
     callback = CheckpointCallback(save_freq=20, save_path=str(tmp_path), name_prefix="run", save_replay_buffer=True)
     model.learn(80, callback=callback)
     latest = max(tmp_path.glob("run_*_steps.zip"), key=lambda path: int(path.stem.split("_")[1]))
@@ -280,7 +277,7 @@ class PoisonWeights(BaseCallback):
 
 @pytest.mark.parametrize("algorithm", [FastTD3, FastSAC])
 def test_a_non_finite_loss_stops_training_naming_it(tmp_path, algorithm):
-    model = small_sac_or_td3(algorithm)
+    model = small_model(algorithm=algorithm, learning_starts=20)
     model.learn(40)
     model.save(tmp_path / "before.zip")
     with pytest.raises(TrainingDivergedError) as caught:
@@ -291,16 +288,23 @@ def test_a_non_finite_loss_stops_training_naming_it(tmp_path, algorithm):
     assert f"last checkpoint saved: {tmp_path / 'before.zip'}" in message
 
 
-def test_a_support_far_too_small_stops_training_and_suggests_v_min_v_max():
+def test_with_strict_support_a_support_far_too_small_stops_training_and_suggests_v_min_v_max():
     # Pendulum's rewards are <= 0 and its returns about -1000: a support of [0.5, 1] has all the target mass below it
-    model = FastTD3("MlpPolicy", pendulum(n_envs=4), seed=0, **{**SMALL, "v_min": 0.5, "v_max": 1.0}, learning_starts=40)
+    model = FastTD3(
+        "MlpPolicy",
+        pendulum(n_envs=4),
+        seed=0,
+        **{**SMALL, "v_min": 0.5, "v_max": 1.0},
+        learning_starts=40,
+        strict_support=True,
+    )
     with pytest.raises(TrainingDivergedError, match=r"of the critic targets' mass fell below the support \[v_min=0.5"):
         model.learn(1200)
-    assert model._train_stats.count("target_mass_below_support") >= 100
+    assert model._monitor.statistics.count("target_mass_below_support") >= 100
 
 
 def test_the_health_check_makes_no_host_sync_per_step(monkeypatch):
-    model = small_sac_or_td3(FastTD3, learning_starts=0)
+    model = small_model(learning_starts=0)
     model.learn(40)
 
     def forbidden(*args, **kwargs):
@@ -343,8 +347,10 @@ class NoFeatures(nn.Module):
         (dict(std_min=0.5, std_max=0.1), r"std_min must not exceed std_max"),
         (dict(num_atoms=1), r"num_atoms must be an integer >= 2 \(got 1\)"),
         (dict(v_min=10.0, v_max=-10.0), r"v_min must be smaller than v_max"),
-        (dict(v_min=float("-inf")), r"v_min and v_max must be finite"),
-        (dict(v_max=float("nan")), r"v_max must be a number \(got nan\)"),
+        (dict(v_min=float("-inf"), v_max=1.0), r"v_min and v_max must be finite"),
+        (dict(v_min=-1.0, v_max=float("nan")), r"v_max must be a number \(got nan\)"),
+        (dict(v_min="auto", v_max=10.0), r"v_min and v_max must both be 'auto' \(a support fitted to the rewards seen\)"),
+        (dict(policy_kwargs=dict(critic_initial_value=0.0)), r"critic_initial_value'\] needs a fixed support"),
         (dict(use_cdq="yes"), r"use_cdq must be one of True, False \(got 'yes'\)"),
         (dict(normalize_obs=1), r"normalize_obs must be one of True, False \(got 1\)"),
         (dict(amp="fp16"), r"amp must be one of True, False, 'auto' \(got 'fp16'\)"),
@@ -394,11 +400,6 @@ def test_all_problems_of_a_call_are_reported_at_once():
     assert str(caught.value).count(" must be ") == 3
 
 
-class UnboundedActionEnv(gym.Env):
-    observation_space = spaces.Box(-1, 1, (3,), np.float32)
-    action_space = spaces.Box(-np.inf, np.inf, (1,), np.float32)
-
-
 class GrowingObservationEnv(BatchedPendulumEnv):
     """A tensor-step env whose observations gain a feature after a few steps (a bug that would corrupt the buffer)."""
 
@@ -419,7 +420,7 @@ def test_env_problems_are_refused():
 
 
 def test_save_load_keeps_the_rng_and_rollout_state(tmp_path):
-    model = small_sac_or_td3(FastTD3, env=make_vec_env("Pendulum-v1", n_envs=2, seed=0))
+    model = small_model(make_vec_env("Pendulum-v1", n_envs=2, seed=0), FastTD3, learning_starts=20)
     model.learn(60)
     th.manual_seed(123)
     expected = th.rand(3)

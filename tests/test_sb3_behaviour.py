@@ -1,6 +1,5 @@
 """SB3's generic behaviours with FastTD3 in place of TD3 and FastSAC in place of SAC (in the patterns of SB3's tests)."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -9,48 +8,13 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer
-from tests.test_fasttd3 import SMALL, assert_same_state, both_algorithms, pendulum
 
-
-class SpaceEnv(gym.Env):
-    """Random observations of any space; reward -|action - target| so that learning changes the weights."""
-
-    def __init__(self, observation_space: spaces.Space, action_space: spaces.Box | None = None, episode_length: int = 8):
-        self.observation_space = observation_space
-        self.action_space = action_space or spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self.episode_length = episode_length
-        self.t = 0
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.observation_space.seed(seed)
-        self.t = 0
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        assert self.action_space.contains(np.asarray(action, dtype=np.float32)), action
-        self.t += 1
-        reward = -float(np.abs(np.asarray(action) - 0.5).sum())
-        return self.observation_space.sample(), reward, False, self.t >= self.episode_length, {}
-
-
-def space_env(observation_space, action_space=None, n_envs=2):
-    return DummyVecEnv([lambda: SpaceEnv(observation_space, action_space) for _ in range(n_envs)])
-
-
-def actor_input_size(model) -> int:
-    """:return: The number of input features of the actor's first layer."""
-    return next(module for module in model.actor.modules() if isinstance(module, th.nn.Linear)).in_features
-
-
-def model_for(env, algorithm=FastTD3, **kwargs):
-    policy = "MultiInputPolicy" if isinstance(env.observation_space, spaces.Dict) else "MlpPolicy"
-    return algorithm(policy, env, seed=0, learning_starts=16, **{**SMALL, "v_min": -20.0, "v_max": 5.0, **kwargs})
-
+# (tests/test_sb3_parity.py imports space_env from here)
+from tests.envs import pendulum, space_env
+from tests.helpers import SMALL, SMALL_SPACE_ENV, actor_input_size, assert_same_state, both_algorithms, small_model
 
 # ---------------------------------------------------------------------------------------- action noise
 
@@ -62,7 +26,7 @@ def test_deterministic_training_with_action_noise(noise_class, algorithm):
     params = []
     for _ in range(2):
         noise = noise_class(np.zeros(1), 0.1 * np.ones(1))
-        model = algorithm("MlpPolicy", pendulum(seed=3), seed=3, learning_starts=20, action_noise=noise, **SMALL)
+        model = small_model(pendulum(seed=3), algorithm, seed=3, learning_starts=20, action_noise=noise)
         model.learn(120)
         params.append(model.get_parameters())
     assert_same_state(params[0], params[1])
@@ -91,7 +55,7 @@ def test_action_noise_replaces_the_per_env_noise():
 @both_algorithms
 def test_action_noise_is_reset_for_finished_envs(algorithm):
     noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), 0.2 * np.ones(1))
-    model = algorithm("MlpPolicy", pendulum(n_envs=2), seed=0, learning_starts=0, action_noise=noise, **SMALL)
+    model = small_model(pendulum(n_envs=2), algorithm, learning_starts=0, action_noise=noise)
     model.learn(2 * 200)  # one Pendulum episode per env: both noises reset when it ends
     assert all(np.array_equal(process.noise_prev, np.zeros(1)) for process in model.action_noise.noises)
 
@@ -101,7 +65,7 @@ def test_action_noise_is_reset_for_finished_envs(algorithm):
 
 @both_algorithms
 def test_tau_zero_leaves_the_targets_unchanged(algorithm):
-    model = algorithm("MlpPolicy", pendulum(), seed=0, learning_starts=0, tau=0.0, **SMALL)
+    model = small_model(algorithm=algorithm, learning_starts=0, tau=0.0)
     before = [p.clone() for p in model.critic_target.parameters()]
     model.learn(60)
     assert model._n_updates > 0
@@ -140,7 +104,7 @@ def test_replay_buffer_class_kwargs_and_memory_option(algorithm):
 @both_algorithms
 def test_multi_dimensional_box_actions(algorithm):
     action_space = spaces.Box(-2.0, 1.0, (2, 2), np.float32)
-    model = model_for(space_env(spaces.Box(-1, 1, (3,), np.float32), action_space), algorithm)
+    model = small_model(space_env(spaces.Box(-1, 1, (3,), np.float32), action_space), algorithm, config=SMALL_SPACE_ENV)
     model.learn(64)  # SpaceEnv asserts that every action has the space's shape and bounds
     single, _ = model.predict(np.zeros(3, np.float32), deterministic=True)
     batch, _ = model.predict(np.zeros((5, 3), np.float32), deterministic=True)
@@ -160,7 +124,7 @@ def test_multi_dimensional_box_actions(algorithm):
     ],
 )
 def test_discrete_binary_and_multi_dimensional_observations(observation_space, features, algorithm):
-    model = model_for(space_env(observation_space), algorithm)
+    model = small_model(space_env(observation_space), algorithm, config=SMALL_SPACE_ENV)
     assert actor_input_size(model) == features  # one-hot / flattened, as SB3 preprocesses them
     model.learn(64)
     obs = observation_space.sample()
@@ -182,7 +146,7 @@ def test_dict_observations_with_mixed_subspaces(tmp_path, algorithm):
             "grid": spaces.MultiDiscrete([2, 3]),
         }
     )
-    model = model_for(space_env(observation_space), algorithm)
+    model = small_model(space_env(observation_space), algorithm, config=SMALL_SPACE_ENV)
     assert model.policy.actor_keys == list(observation_space.spaces) and model.policy.critic_only_keys == []
     assert actor_input_size(model) == 3 + 3 + 2 + 5
     model.learn(64)
@@ -214,7 +178,7 @@ def test_a_state_key_alone_hides_nothing_from_the_actor(algorithm):
     observation_space = spaces.Dict(
         {"state": spaces.Box(-1, 1, (3,), np.float32), "goal": spaces.Box(-1, 1, (2,), np.float32)}
     )
-    model = model_for(space_env(observation_space), algorithm)
+    model = small_model(space_env(observation_space), algorithm, config=SMALL_SPACE_ENV)
     assert model.policy.actor_keys == ["goal", "state"] and model.policy.critic_only_keys == []
     model.learn(64)
     obs = {"state": np.zeros((8, 3), np.float32), "goal": np.random.default_rng(0).uniform(-1, 1, (8, 2)).astype(np.float32)}
@@ -231,7 +195,7 @@ def test_the_convention_pair_makes_its_second_key_critic_only_and_says_so(capsys
             "command": spaces.Box(-1, 1, (2,), np.float32),
         }
     )
-    model = model_for(space_env(observation_space), algorithm, verbose=1)
+    model = small_model(space_env(observation_space), algorithm, config=SMALL_SPACE_ENV, verbose=1)
     assert model.policy.actor_keys == ["command", "policy"] and model.policy.critic_only_keys == ["critic"]
     assert (
         "the actor sees the keys ['command', 'policy']; the critic sees them and ['critic'] (the policy/critic convention)"
@@ -261,7 +225,7 @@ def test_custom_features_extractor_with_batch_norm_changes_its_statistics_only_i
     policy_kwargs = dict(
         net_arch=[32], features_extractor_class=BatchNormExtractor, features_extractor_kwargs=dict(features_dim=8)
     )
-    model = algorithm("MlpPolicy", pendulum(), seed=0, learning_starts=40, **{**SMALL, "policy_kwargs": policy_kwargs})
+    model = small_model(algorithm=algorithm, learning_starts=40, policy_kwargs=policy_kwargs)
     actor_stats, critic_stats = batch_norm_stats(model.actor), batch_norm_stats(model.critic)
     model.learn(40)  # rollouts only (random actions, then the first policy actions), no gradient step
     model.predict(np.random.randn(16, 3).astype(np.float32))
@@ -279,7 +243,7 @@ def test_custom_features_extractor_with_batch_norm_changes_its_statistics_only_i
 @both_algorithms
 def test_shared_features_extractor_is_trained_by_the_actor_only(algorithm):
     policy_kwargs = dict(net_arch=[32], features_extractor_class=BatchNormExtractor, share_features_extractor=True)
-    model = algorithm("MlpPolicy", pendulum(), seed=0, learning_starts=0, **{**SMALL, "policy_kwargs": policy_kwargs})
+    model = small_model(algorithm=algorithm, learning_starts=0, policy_kwargs=policy_kwargs)
     assert model.critic.features_extractor is model.actor.features_extractor
     critic_optimized = {id(p) for group in model.critic.optimizer.param_groups for p in group["params"]}
     assert not critic_optimized & {id(p) for p in model.actor.features_extractor.parameters()}
@@ -288,12 +252,14 @@ def test_shared_features_extractor_is_trained_by_the_actor_only(algorithm):
     assert any(not th.equal(a, b) for a, b in zip(before, model.actor.features_extractor.parameters()))
     with pytest.raises(ValueError, match="share_features_extractor=True needs the critic to see the actor's keys only"):
         observation_space = spaces.Dict({"state": spaces.Box(-1, 1, (3,)), "privileged_state": spaces.Box(-1, 1, (3,))})
-        model_for(space_env(observation_space), algorithm, policy_kwargs=dict(share_features_extractor=True))
+        small_model(
+            space_env(observation_space), algorithm, config=SMALL_SPACE_ENV, policy_kwargs=dict(share_features_extractor=True)
+        )
 
 
 @both_algorithms
 def test_actor_predict_policy_predict_and_policy_save_load(tmp_path, algorithm):
-    model = algorithm("MlpPolicy", pendulum(), seed=0, learning_starts=20, **SMALL)
+    model = small_model(algorithm=algorithm, learning_starts=20)
     model.learn(60)
     obs = np.random.default_rng(1).normal(size=(6, 3)).astype(np.float32)
     expected, _ = model.predict(obs, deterministic=True)
@@ -312,7 +278,7 @@ def test_actor_predict_policy_predict_and_policy_save_load(tmp_path, algorithm):
 @both_algorithms
 def test_multi_env_with_many_envs(algorithm):
     env = make_vec_env("Pendulum-v1", n_envs=8, seed=0)
-    model = algorithm("MlpPolicy", env, seed=0, learning_starts=16, **SMALL)
+    model = small_model(env, algorithm, learning_starts=16)
     model.learn(160)
     assert model.replay_buffer.observations["observation"].shape[:2] == (8, model.buffer_size // 8)
     assert model._n_updates == 2 * (160 - 16) // 8

@@ -8,11 +8,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_fasttd3 import FastSAC, FastTD3
 from sb3_fasttd3.common.simba import HyperLinear, SimbaV2Network, SimNorm, hyper_weights, l2_normalize, make_network
 from sb3_fasttd3.zoo import tuned_hyperparameters
-from tests.test_fasttd3 import assert_same_state, both_algorithms, pendulum
-from tests.test_learning import PENDULUM, assert_solves_pendulum
-
-SIMBA = dict(batch_size=64, num_atoms=11, v_min=-100.0, v_max=100.0, learning_starts=20,
-             policy_kwargs=dict(net_arch=dict(pi=[32], qf=[32, 32])))  # fmt: skip
+from tests.envs import pendulum
+from tests.helpers import PENDULUM, SMALL_SIMBA, assert_same_state, assert_solves_pendulum, both_algorithms, small_model
 
 
 def row_norms(model) -> th.Tensor:
@@ -22,7 +19,7 @@ def row_norms(model) -> th.Tensor:
 
 @both_algorithms
 def test_simbav2_weights_stay_on_the_unit_sphere_after_updates(algorithm):
-    model = algorithm("SimbaV2Policy", pendulum(), seed=0, **SIMBA)
+    model = small_model(pendulum(), algorithm, policy="SimbaV2Policy", config=SMALL_SIMBA)
     assert model.policy.network == "simbav2" and len(hyper_weights(model.critic)) == 2 * (1 + 2 * 2 + 2)
     before = [w.clone() for w in hyper_weights(model.actor)]
     model.learn(80)
@@ -72,10 +69,10 @@ def test_simnorm_groups_sum_to_one():
 @both_algorithms
 @pytest.mark.parametrize("policy, simnorm", [("SimbaV2Policy", None), ("SimbaV2Policy", 8), ("MlpPolicy", 8)])
 def test_save_load_is_exact(tmp_path, algorithm, policy, simnorm):
-    kwargs = {**SIMBA, "policy_kwargs": {**SIMBA["policy_kwargs"], "simnorm": simnorm}}
+    kwargs = {**SMALL_SIMBA, "policy_kwargs": {**SMALL_SIMBA["policy_kwargs"], "simnorm": simnorm}}
     if policy == "MlpPolicy":
         kwargs["policy_kwargs"]["net_arch"] = [32, 16]
-    model = algorithm(policy, pendulum(), seed=0, **kwargs)
+    model = small_model(pendulum(), algorithm, policy=policy, config=kwargs)
     model.learn(60)
     model.save(tmp_path / "model.zip")
     loaded = algorithm.load(tmp_path / "model.zip")
@@ -87,7 +84,7 @@ def test_save_load_is_exact(tmp_path, algorithm, policy, simnorm):
 
 @pytest.mark.parametrize("amp", [False, True])
 def test_simbav2_trains_under_bf16_autocast(amp):
-    model = FastTD3("SimbaV2Policy", pendulum(), seed=0, amp=amp, **SIMBA)
+    model = small_model(pendulum(), policy="SimbaV2Policy", config=SMALL_SIMBA, amp=amp)
     model.learn(60)
     assert all(th.isfinite(p).all() for p in model.policy.parameters())
     norms = row_norms(model)
@@ -96,7 +93,7 @@ def test_simbav2_trains_under_bf16_autocast(amp):
 
 @pytest.mark.slow
 def test_simbav2_trains_compiled():
-    model = FastTD3("SimbaV2Policy", pendulum(), seed=0, compile=True, **SIMBA)
+    model = small_model(pendulum(), policy="SimbaV2Policy", config=SMALL_SIMBA, compile=True)
     model.learn(60)
     assert model._critic_loss_fn.is_compiled and model._actor_loss_fn.is_compiled  # no fallback to eager
     norms = row_norms(model)

@@ -13,8 +13,7 @@ from sb3_fasttd3 import FastTD3
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer
 from sb3_fasttd3.common.vec_env import has_tensor_step
 from sb3_fasttd3.envs import BatchedPendulumEnv
-
-SMALL = dict(batch_size=64, num_atoms=21, v_min=-400.0, v_max=0.0, learning_starts=40, policy_kwargs=dict(net_arch=[32, 32]))
+from tests.helpers import SMALL_PENDULUM, small_model
 
 
 def test_dynamics_match_gymnasium_pendulum():
@@ -68,7 +67,7 @@ def test_tensor_path_and_numpy_path_fill_the_same_buffer():
         BatchedPendulumEnv(num_envs=4, max_episode_steps=30, seed=7),
         VecMonitor(BatchedPendulumEnv(num_envs=4, max_episode_steps=30, seed=7)),
     ):
-        model = FastTD3("MlpPolicy", env, seed=3, amp=False, **SMALL)
+        model = small_model(env, config=SMALL_PENDULUM, seed=3, amp=False)
         model.learn(4 * 50)
         models.append(model)
     tensor_path, numpy_path = models
@@ -85,7 +84,7 @@ def test_tensor_path_and_numpy_path_fill_the_same_buffer():
 
 
 def test_tensor_path_makes_one_host_transfer_per_step(monkeypatch):
-    model = FastTD3("MlpPolicy", BatchedPendulumEnv(num_envs=4, seed=0), seed=0, **{**SMALL, "learning_starts": 10_000})
+    model = small_model(BatchedPendulumEnv(num_envs=4, seed=0), config=SMALL_PENDULUM, learning_starts=10_000)
     calls = []
     original = th.Tensor.cpu
     monkeypatch.setattr(th.Tensor, "cpu", lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
@@ -105,7 +104,7 @@ class NaNRewardPendulum(BatchedPendulumEnv):
 
 
 def test_tensor_path_refuses_non_finite_outputs():
-    model = FastTD3("MlpPolicy", NaNRewardPendulum(num_envs=3, seed=0), **SMALL)
+    model = FastTD3("MlpPolicy", NaNRewardPendulum(num_envs=3, seed=0), **SMALL_PENDULUM)
     with pytest.raises(ValueError, match="non-finite observation or reward from step_tensors\\(\\) for env index 2"):
         model.learn(300)
     assert th.isfinite(model.replay_buffer.rewards).all()

@@ -16,7 +16,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_fasttd3 import FastSAC, FastTD3
 from sb3_fasttd3.common.vec_env import has_tensor_step
 from sb3_fasttd3.zoo import algorithm_classes, backend_task, hyperparams_file, make_backend_env, tuned_hyperparameters
-from sb3_fasttd3.zoo.hyperparams_opt import SAMPLERS
+from sb3_fasttd3.zoo.hyperparams_opt import CONVERTERS, SAMPLERS
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 HOOK_INSTALLED = any(
@@ -185,11 +185,19 @@ def test_the_hook_does_not_import_torch_at_start():
 def test_sampled_hyperparameters_build_a_model(seed, algo):
     trial = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=seed)).ask()
     kwargs = SAMPLERS[algo](trial, n_actions=1, n_envs=4, additional_args={})
-    assert kwargs["v_min"] < kwargs["v_max"]
+    # The support is not sampled: the default fits itself to the rewards seen
+    assert "v_min" not in kwargs and "v_max" not in kwargs
     if algo == "fasttd3":
         assert kwargs["std_min"] <= kwargs["std_max"]
     model = algorithm_classes()[algo]("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=4), buffer_size=4000, **kwargs)
-    assert model.batch_size >= 4
+    assert model.batch_size >= 4 and model.v_min == model.v_max == "auto"
+
+
+def test_trials_of_a_study_that_sampled_the_support_still_convert():
+    stored = dict(learning_rate=3e-4, batch_size_pow=10, gradient_steps=2, n_steps=1, one_minus_gamma=0.01)
+    stored.update(net_arch="small", v_bound_log10=2.0, support="negative", std_min=0.01, std_range=0.3)
+    kwargs = CONVERTERS["fasttd3"](stored)
+    assert (kwargs["v_min"], kwargs["v_max"]) == (-100.0, 10.0)
 
 
 @pytest.mark.parametrize("algo, variant", [("fasttd3", "cpu"), ("fastsac", "cpu"), ("fasttd3", "simbav2")])

@@ -80,11 +80,26 @@ class GaussianActor(FastActor):
     ):
         super().__init__(observation_space, action_space, features_extractor, obs_normalizer, fused)
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
+        self.net_arch, self.features_dim, self.activation_fn = net_arch, features_dim, activation_fn
+        self.output_init_std, self.network, self.simnorm_group_size = output_init_std, network, simnorm_group_size
         self.net = make_network(network, features_dim, 2 * self.action_dim, net_arch, activation_fn, simnorm_group_size)
         output_layer = self.net[-1]
         if isinstance(output_layer, nn.Linear):  # (SimbaV2's head has its own initialisation)
             nn.init.normal_(output_layer.weight[: self.action_dim], 0.0, output_init_std)
             nn.init.zeros_(output_layer.bias[: self.action_dim])
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {
+            **super()._get_constructor_parameters(),
+            "net_arch": self.net_arch,
+            "features_dim": self.features_dim,
+            "activation_fn": self.activation_fn,
+            "log_std_min": self.log_std_min,
+            "log_std_max": self.log_std_max,
+            "output_init_std": self.output_init_std,
+            "network": self.network,
+            "simnorm_group_size": self.simnorm_group_size,
+        }
 
     def distribution(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """:return: The mean and the bounded log standard deviation before the tanh, float32."""

@@ -1,3 +1,4 @@
+import numbers
 from typing import Any, ClassVar, TypeVar
 
 import torch as th
@@ -97,7 +98,7 @@ class FastTD3(FastOffPolicyAlgorithm):
         (``torchrun``): ``"auto"`` trains data-parallel when there are several ranks (initialising the
         process group from torchrun's environment if the script did not), ``True`` requires several
         ranks, ``False`` trains each process on its own. ``n_envs``, ``batch_size`` and
-        ``buffer_size`` are per rank; see the README's "Scaling out"
+        ``buffer_size`` are per rank; see docs/guide/distributed.md
     :param stats_window_size: Window size for the rollout logging (episodes)
     :param policy_kwargs: Additional arguments for the policy (``net_arch``, ``activation_fn``,
         ``optimizer_class``, ``optimizer_kwargs``...), plus ``learning_rate_end`` (cosine schedule)
@@ -168,7 +169,10 @@ class FastTD3(FastOffPolicyAlgorithm):
         checker.number("target_noise_clip", target_noise_clip, 0.0)
         checker.number("std_min", std_min, 0.0)
         checker.number("std_max", std_max, 0.0)
-        checker.require(not std_min > std_max, f"std_min must not exceed std_max (got std_min={std_min}, std_max={std_max})")
+        if all(isinstance(std, numbers.Real) for std in (std_min, std_max)):
+            checker.require(
+                not std_min > std_max, f"std_min must not exceed std_max (got std_min={std_min}, std_max={std_max})"
+            )
         checker.raise_problems()
         super().__init__(
             policy=policy,

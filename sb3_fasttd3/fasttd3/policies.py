@@ -48,6 +48,8 @@ class Actor(FastActor):
         simnorm_group_size: int | None = None,
     ):
         super().__init__(observation_space, action_space, features_extractor, obs_normalizer, fused)
+        self.net_arch, self.features_dim, self.activation_fn = net_arch, features_dim, activation_fn
+        self.output_init_std, self.network, self.simnorm_group_size = output_init_std, network, simnorm_group_size
         self.mu = make_network(
             network, features_dim, self.action_dim, net_arch, activation_fn, simnorm_group_size, squash_output=True
         )
@@ -55,6 +57,17 @@ class Actor(FastActor):
         if isinstance(output_layer, nn.Linear):  # (SimbaV2's head has its own initialisation)
             nn.init.normal_(output_layer.weight, 0.0, output_init_std)
             nn.init.zeros_(output_layer.bias)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {
+            **super()._get_constructor_parameters(),
+            "net_arch": self.net_arch,
+            "features_dim": self.features_dim,
+            "activation_fn": self.activation_fn,
+            "output_init_std": self.output_init_std,
+            "network": self.network,
+            "simnorm_group_size": self.simnorm_group_size,
+        }
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         # (TD3's actor is deterministic: exploration noise is added by the algorithm)

@@ -10,7 +10,7 @@ or ``--env playground/CheetahRun`` make the zoo create one batched VecEnv of ``n
 (``env_kwargs`` go to :func:`~sb3_fasttd3.envs.envpool.make_envpool_env` or
 :func:`~sb3_fasttd3.envs.playground.make_playground_env`) instead of ``n_envs`` gymnasium envs.
 
-Under ``torchrun`` (data-parallel training, see the README's "Scaling out"), the ranks other than 0
+Under ``torchrun`` (data-parallel training, see docs/guide/distributed.md), the ranks other than 0
 run the zoo's experiment in a temporary folder deleted at exit, without TensorBoard, checkpoints or
 evaluations: the run's folder, logs and model are rank 0's alone.
 """

@@ -1,0 +1,73 @@
+"""The defaults lane's table: FastTD3 with its defaults beside SB3's TD3 at equal training wall-clock, per MuJoCo v5 task.
+
+Reads the runs of ``bash benchmarks/run_learning.sh defaults`` (``results/<task>/fasttd3-defaults_seed0.csv`` and
+``td3-paired_seed0.csv``, written side by side, each on its own core) and prints, per task, each run's last evaluation
+at the budget with the transitions and gradient updates behind it, their ratio and the verdict. A task both solve
+(a return at its ceiling) is a tie, which does not count as beaten. The processor comes from the runs' metadata.
+
+    python benchmarks/defaults_table.py [--at SECONDS]
+"""
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+RESULTS = Path(__file__).parent / "results"
+TASKS = [
+    *("InvertedPendulum-v5", "InvertedDoublePendulum-v5", "Reacher-v5", "Pusher-v5", "Swimmer-v5", "Hopper-v5"),
+    *("HalfCheetah-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5", "HumanoidStandup-v5"),
+]
+#: Returns at which a task is solved: two runs at or above it are a tie
+CEILINGS = {"InvertedPendulum-v5": 1000.0, "InvertedDoublePendulum-v5": 9300.0}
+
+
+def last_row_within(path: Path, seconds: float) -> dict[str, float] | None:
+    """:return: The run's last evaluation at or before ``seconds`` of training (None without the file)."""
+    if not path.exists():
+        return None
+    with open(path) as file:
+        rows = [{key: float(value) for key, value in row.items()} for row in csv.DictReader(file)]
+    rows = [row for row in rows if row["wall_clock_s"] <= seconds + 1.0]
+    return rows[-1] if rows else None
+
+
+def verdict(task: str, ours: float, theirs: float) -> str:
+    ceiling = CEILINGS.get(task)
+    if ceiling is not None and ours >= ceiling and theirs >= ceiling:
+        return "tie (both solve)"
+    return "beats" if ours > theirs else "loses"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--at", type=float, default=600.0, help="training seconds at which the runs are compared")
+    args = parser.parse_args()
+    print(
+        f"| task | FastTD3 defaults at {args.at:.0f} s | transitions | updates | SB3 TD3 | transitions | updates "
+        "| ratio | verdict |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    beaten, compared, processors = 0, 0, set()
+    for task in TASKS:
+        ours = last_row_within(RESULTS / task / "fasttd3-defaults_seed0.csv", args.at)
+        theirs = last_row_within(RESULTS / task / "td3-paired_seed0.csv", args.at)
+        if ours is None or theirs is None:
+            print(f"| {task} | not run | | | | | | | |")
+            continue
+        metadata = json.loads((RESULTS / task / "fasttd3-defaults_seed0.json").read_text())
+        processors.add(metadata["machine"]["cpu"])
+        compared += 1
+        outcome = verdict(task, ours["eval_return_mean"], theirs["eval_return_mean"])
+        beaten += outcome == "beats"
+        ratio = ours["eval_return_mean"] / theirs["eval_return_mean"] if theirs["eval_return_mean"] > 0 else float("nan")
+        print(
+            f"| {task} | {ours['eval_return_mean']:.0f} | {ours['transitions']:.0f} | {ours['gradient_steps']:.0f} "
+            f"| {theirs['eval_return_mean']:.0f} | {theirs['transitions']:.0f} | {theirs['gradient_steps']:.0f} "
+            f"| {ratio:.2f} | {outcome} |"
+        )
+    print(f"\nFastTD3 with its defaults beats SB3 TD3 on {beaten} of {compared} tasks run; processor: {', '.join(processors)}")
+
+
+if __name__ == "__main__":
+    main()
