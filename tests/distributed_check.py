@@ -3,6 +3,7 @@
 
     python tests/distributed_check.py train <algo> <folder> [<model to start from>]
     python tests/distributed_check.py gradient <algo> <folder>
+    python tests/distributed_check.py resume <algo> <folder> uninterrupted|first|first-rank-0|resumed
     python tests/distributed_check.py kill <algo> <folder>
 
 Each rank prints one ``RESULT {json}`` line. Only the model writes files (rank 0's): the checks
@@ -14,6 +15,7 @@ import json
 import os
 import signal
 import sys
+import warnings
 from pathlib import Path
 
 import torch as th
@@ -120,6 +122,59 @@ def gradient(algorithm, folder: Path) -> None:
     report(relative_error=error, own_relative_error=own_error, batch=int(concatenated.rewards.shape[0]))
 
 
+class SaveEveryRankAndStop(BaseCallback):
+    """At ``at`` transitions every rank saves the model and its replay buffer (as SB3's callbacks do), then all stop."""
+
+    def __init__(self, at: int, folder: Path, rank_0_alone: bool = False):
+        super().__init__()
+        self.at, self.folder, self.rank_0_alone = at, folder, rank_0_alone
+
+    def _on_step(self) -> bool:
+        if self.model.num_timesteps < self.at:
+            return True
+        if not self.rank_0_alone or os.environ["RANK"] == "0":
+            self.model.save(self.folder / "model.zip")
+            self.model.save_replay_buffer(self.folder / "buffer.pkl")
+        return False
+
+
+def without_drawing(function):
+    """:return: What ``function()`` returns, with torch's random state put back after it (so that it draws nothing)."""
+    state = th.get_rng_state()
+    try:
+        return function()
+    finally:
+        th.set_rng_state(state)
+
+
+def resume(algorithm, folder: Path, phase: str) -> None:
+    """
+    ``uninterrupted``: 240 transitions; ``first``: the same run saved by every rank at 120, then stopped (a crash);
+    ``first-rank-0``: saved by rank 0 alone; ``resumed``: every rank loads the model and the buffer (its own where it
+    saved one) and trains on to 240. Each rank reports what it draws next, a batch, and the final state's digest.
+    """
+    if phase in ("uninterrupted", "first", "first-rank-0"):
+        model = algorithm("MlpPolicy", make_env(), distributed=True, **{**DISTRIBUTED, "normalize_reward": False})
+        stop = None if phase == "uninterrupted" else SaveEveryRankAndStop(TRANSITIONS // 2, folder, phase == "first-rank-0")
+        model.learn(TRANSITIONS, callback=stop)
+        report(num_timesteps=model.num_timesteps, digest=digest(model_state(model)))
+        return
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = algorithm.load(folder / "model.zip", env=make_env(), force_reset=False)
+    model.load_replay_buffer(folder / "buffer.pkl")
+    draws = without_drawing(lambda: th.rand(4).tolist())
+    batch = without_drawing(lambda: digest([model.replay_buffer.sample(8).rewards.double()]))
+    model.learn(TRANSITIONS - model.num_timesteps, reset_num_timesteps=False)
+    report(
+        num_timesteps=model.num_timesteps,
+        digest=digest(model_state(model)),
+        draws=draws,
+        batch=batch,
+        warnings=[str(warning.message) for warning in caught if "state of its own" in str(warning.message)],
+    )
+
+
 class KillRankOne(BaseCallback):
     """Rank 1 kills itself (SIGKILL: no clean-up, like a crash or an OOM kill) after ``at`` transitions."""
 
@@ -146,5 +201,7 @@ if __name__ == "__main__":
         train(algorithm, folder, sys.argv[4] if len(sys.argv) > 4 else None)
     elif scenario == "gradient":
         gradient(algorithm, folder)
+    elif scenario == "resume":
+        resume(algorithm, folder, sys.argv[4])
     else:
         kill(algorithm, folder)

@@ -77,14 +77,21 @@ def test_ranks_stay_identical_only_rank_0_writes_and_checkpoints_move_between_ru
     assert rank_0["obs_normalizer_count"] == 2 * TRANSITIONS
     assert rank_0["episodes"] == rank_1["episodes"] == rank_0["own_episodes"] + rank_1["own_episodes"]
     assert rank_1["own_episodes"] > rank_0["own_episodes"] > 0
-    # Rank 0 alone printed and wrote: one model, one buffer, one set of checkpoints, one TensorBoard run
+    # Rank 0 alone printed and wrote the model, the buffer, the checkpoints and one TensorBoard run; rank 1 wrote
+    # its own state and buffer beside them (for an exact resume of each rank)
     assert "Using cpu device" in outputs[0][1] and "total_timesteps_all_ranks | 400" in outputs[0][1]
     assert "RESULT" in outputs[1][1] and "Using" not in outputs[1][1] and "time/" not in outputs[1][1]
     written = files_under(first)
     checkpoints = [name for name in written if name.startswith("checkpoints/")]
     events = [name for name in written if name.startswith("tb/")]
-    assert sorted(set(written) - set(checkpoints) - set(events)) == ["buffer.pkl", "model.zip"]
-    assert len(checkpoints) == TRANSITIONS // (60 * 2) and all("rank" not in name for name in checkpoints)
+    assert sorted(set(written) - set(checkpoints) - set(events)) == [
+        "buffer.pkl",
+        "buffer.rank1.pkl",
+        "model.rank1.pt",
+        "model.zip",
+    ]
+    zips, own_states = [n for n in checkpoints if n.endswith(".zip")], [n for n in checkpoints if n.endswith(".rank1.pt")]
+    assert len(zips) == len(own_states) == len(checkpoints) // 2 == TRANSITIONS // (60 * 2)
     assert len(events) == 1 and events[0].startswith(f"tb/{algorithm.__name__}_1/")
 
     # The distributed checkpoint in a single process: the ranks' model, exactly
@@ -100,8 +107,40 @@ def test_ranks_stay_identical_only_rank_0_writes_and_checkpoints_move_between_ru
     rank_0, rank_1 = results(launch("train", algo, second, str(tmp_path / "single.zip")))
     assert rank_0["identical_at_start"] and rank_0["identical"] and rank_1["digest"] == rank_0["digest"]
     assert rank_0["num_timesteps"] == TRANSITIONS + 80 + TRANSITIONS
-    assert files_under(second) == sorted(["buffer.pkl", "model.zip", *[f"checkpoints/{name}" for name in
-                                          os.listdir(second / "checkpoints")]])  # fmt: skip
+    saved = ["buffer.pkl", "buffer.rank1.pkl", "model.rank1.pt", "model.zip"]
+    assert files_under(second) == sorted([*saved, *[f"checkpoints/{name}" for name in os.listdir(second / "checkpoints")]])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["fasttd3", "fastsac"])
+def test_a_two_rank_save_and_load_continues_as_the_uninterrupted_run_with_each_rank_its_own_randomness(tmp_path, algo):
+    uninterrupted = results(launch("resume", algo, tmp_path / "uninterrupted", "uninterrupted"))
+    first = results(launch("resume", algo, tmp_path / "run", "first"))
+    assert [rank["num_timesteps"] for rank in first] == [TRANSITIONS // 2] * 2
+    assert files_under(tmp_path / "run") == ["buffer.pkl", "buffer.rank1.pkl", "model.rank1.pt", "model.zip"]
+    resumed = results(launch("resume", algo, tmp_path / "run", "resumed"))
+    # Each rank draws its own noise and samples its own batches after the load ...
+    assert resumed[0]["draws"] != resumed[1]["draws"] and resumed[0]["batch"] != resumed[1]["batch"]
+    assert resumed[0]["warnings"] == resumed[1]["warnings"] == []
+    # ... and the ranks continue bit for bit as the run that was never interrupted
+    assert [rank["digest"] for rank in resumed] == [rank["digest"] for rank in uninterrupted]
+    assert [rank["num_timesteps"] for rank in resumed] == [TRANSITIONS] * 2
+
+
+@pytest.mark.slow
+def test_a_save_by_rank_0_alone_does_not_hang_and_the_other_ranks_draw_their_own_streams_after_load(tmp_path):
+    first = results(launch("resume", "fasttd3", tmp_path, "first-rank-0", timeout=120))
+    assert [rank["num_timesteps"] for rank in first] == [TRANSITIONS // 2] * 2
+    assert files_under(tmp_path) == ["buffer.pkl", "model.zip"]
+    rank_0, rank_1 = results(launch("resume", "fasttd3", tmp_path, "resumed"))
+    # Rank 1 starts from rank 0's model and transitions, with random streams of its own, and says so
+    assert rank_0["draws"] != rank_1["draws"] and rank_0["batch"] != rank_1["batch"]
+    assert (
+        rank_0["warnings"] == []
+        and len(rank_1["warnings"]) == 1
+        and "Rank 1 found no state of its own" in rank_1["warnings"][0]
+    )
+    assert rank_0["digest"] == rank_1["digest"]  # the model stays one
 
 
 @pytest.mark.slow

@@ -221,7 +221,8 @@ def restore_resume_state(model: Any, force_reset: bool) -> None:
     """
     Put a model just loaded back where it was saved: the random generators' states, and with ``force_reset=False``
     the envs' state from their snapshot (or, where there is none or it does not fit, a warning that the envs start
-    new episodes at the next ``learn()``).
+    new episodes at the next ``learn()``). A rank other than 0 of a distributed run takes its own state from the file
+    it saved beside the model (:func:`restore_rank_state` has put it on the model).
     """
     if model._rng_states is not None:
         restore_rng_states(model._rng_states)
@@ -264,6 +265,36 @@ def check_replay_buffer(buffer: Any, path: Any, n_envs: int, observation_space: 
         )
 
 
+def rank_file(path: str | pathlib.Path, suffix: str, rank: int, rank_suffix: str) -> pathlib.Path:
+    """:return: The file beside ``path`` (a model's ``.zip``, a buffer's ``.pkl``) holding rank ``rank``'s own state."""
+    final = final_path(path, suffix)
+    return final.with_name(f"{final.stem}.rank{rank}.{rank_suffix}")
+
+
+def restore_rank_state(model: Any, path: Any) -> None:
+    """
+    On a rank other than 0 of a distributed run, put the rank's own state, saved beside the model by ``save`` on that
+    rank, in place of rank 0's (from the model's file): its random generators' states, its envs' snapshot and last
+    observations, its per-env state (``_per_rank_attributes``). Without that file (a save called on rank 0 alone,
+    or a model saved by a single process), the rank draws new random streams of its own, its per-env exploration
+    state is drawn anew, its envs start new episodes, and a warning says so.
+    """
+    sidecar = rank_file(path, "zip", model._ranks.rank, "pt") if isinstance(path, (str, pathlib.Path)) else None
+    if sidecar is not None and sidecar.exists():
+        state = th.load(sidecar, map_location=model.device, weights_only=False)
+        for name, value in state.items():
+            setattr(model, name, value)
+        return
+    warnings.warn(
+        f"Rank {model._ranks.rank} found no state of its own beside {path} (saved by rank 0 alone, or by a single "
+        "process): it draws new random streams, new per-env exploration state and new episodes, where the other "
+        "ranks' differ. Call save() on every rank (as SB3's callbacks do) for an exact resume"
+    )
+    model.set_random_seed((model.seed or 0) + model.num_timesteps)
+    model._setup_exploration()
+    model._rng_states = model._env_snapshot = model._last_obs = None
+
+
 SelfCheckpointing = TypeVar("SelfCheckpointing", bound="Checkpointing")
 
 
@@ -301,10 +332,17 @@ class Checkpointing:
         """
         SB3's ``save``, plus what an exact resume needs (the random generators' states, the envs' snapshot where
         they have one, the position in the current rollout), written to a temporary file renamed into place: a
-        crash or Ctrl-C during a save leaves the previous file intact. In a distributed run only rank 0 writes
-        (the others return at once: the ranks hold the same model).
+        crash or Ctrl-C during a save leaves the previous file intact. In a distributed run rank 0 writes the model
+        (the ranks hold the same one), and every other rank that calls ``save`` writes its own random streams, envs
+        and per-env state beside it (``<name>.rank<r>.pt``), which ``load`` on that rank restores. No collective is
+        made: a save called on rank 0 alone does not wait for the others.
         """
         if not self._ranks.is_main:
+            if isinstance(path, (str, pathlib.Path)):
+                with resume_state_attached(self):
+                    names = ("_rng_states", "_env_snapshot", *self._per_rank_attributes)
+                    state = {name: getattr(self, name) for name in names}
+                    write_atomically(rank_file(path, "zip", self._ranks.rank, "pt"), "pt", lambda file: th.save(state, file))
             return
         save = super().save
         with resume_state_attached(self):
@@ -314,10 +352,13 @@ class Checkpointing:
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """
         SB3's ``save_replay_buffer``, written to a temporary file renamed into place (never half-written). In a
-        distributed run only rank 0 writes: its own buffer (each rank holds its own envs' transitions).
+        distributed run each rank holds its own envs' transitions: rank 0 writes its buffer to ``path``, every other
+        rank that calls it to ``<name>.rank<r>.pkl`` beside it.
         """
         if self._ranks.is_main:
             write_atomically(path, "pkl", super().save_replay_buffer)
+        elif isinstance(path, (str, pathlib.Path)):
+            write_atomically(rank_file(path, "pkl", self._ranks.rank, "pkl"), "pkl", super().save_replay_buffer)
 
     @classmethod
     def load(  # type: ignore[override]
@@ -344,6 +385,8 @@ class Checkpointing:
         spaces_of = (None, None) if wrapped_env is None else (wrapped_env.observation_space, wrapped_env.action_space)
         check_checkpoint(path, cls.__name__, *spaces_of)
         model = super().load(path, wrapped_env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if not model._ranks.is_main:
+            restore_rank_state(model, path)
         restore_resume_state(model, force_reset)
         if "v_min" in kwargs or "v_max" in kwargs:
             apply_support_arguments(model)
@@ -351,12 +394,18 @@ class Checkpointing:
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """
-        Load a replay buffer saved with ``save_replay_buffer`` (on any device) onto this model's device.
+        Load a replay buffer saved with ``save_replay_buffer`` (on any device) onto this model's device. In a
+        distributed run, a rank other than 0 loads the buffer it saved itself (``<name>.rank<r>.pkl``) where there
+        is one, else rank 0's (``path``): it then starts from rank 0's transitions, and samples its own batches
+        from them (its random streams are its own).
 
         :param path: Path to the pickled replay buffer
         :param truncate_last_traj: Unused (only meaningful for ``HerReplayBuffer``)
         :raises CheckpointError: For a file that is not a replay buffer, a truncated one, or one of another model
         """
+        if not self._ranks.is_main and isinstance(path, (str, pathlib.Path)):
+            own = rank_file(path, "pkl", self._ranks.rank, "pkl")
+            path = own if own.exists() else path
         with replay_buffer_file(path):
             super().load_replay_buffer(path, truncate_last_traj)
         check_replay_buffer(self.replay_buffer, path, self.n_envs, self.observation_space)

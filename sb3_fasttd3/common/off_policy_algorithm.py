@@ -52,6 +52,8 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
 
     policy: FastPolicy
     replay_buffer: DeviceReplayBuffer | None  # type: ignore[assignment]
+    #: What differs between the ranks of a distributed run: each rank's save() writes its own (``common.checkpoints``)
+    _per_rank_attributes = ("_last_obs", "_last_episode_starts", "_last_original_obs", "discounted_returns", "action_noise")
     #: Attributes rebuilt at setup or at each learn(), never saved
     _runtime_attributes = (
         *("actor", "critic", "critic_target", "_critic_params", "_critic_target_params", "_critic_trained_params"),
@@ -149,8 +151,6 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
         if self.env is not None:
             check_spaces(type(self).__name__, self.observation_space, self.action_space)
             self._resolve_per_env_defaults()
-
-    # ------------------------------------------------------------------ setup
 
     def _check_sizes(self) -> None:
         """Refuse a batch smaller than the number of envs and a buffer too small or too large, before allocating."""
@@ -286,8 +286,6 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
     def _rewards_in_critic_units(self, rewards: th.Tensor) -> th.Tensor:
         """:return: ``rewards`` as the critics learn them: scaled by the reward scaler with ``normalize_reward``."""
         return self.reward_scaler(rewards) if self.normalize_reward else rewards
-
-    # ------------------------------------------------------------------ training
 
     def _gradient_steps(self, gradient_steps: int, batch_size: int) -> Iterator[DeviceReplaySamples]:
         """

@@ -115,6 +115,7 @@ class FastTD3(FastOffPolicyAlgorithm):
         "SimbaV2Policy": SimbaV2Policy,
         "SimbaV2MultiInputPolicy": SimbaV2MultiInputPolicy,
     }
+    _per_rank_attributes = (*FastOffPolicyAlgorithm._per_rank_attributes, "exploration_std")
     policy: FastTD3Policy
     actor: Actor
     critic: DistributionalCritic
