@@ -4,12 +4,14 @@ exact resume saves and restores besides SB3's attributes (random generators, env
 """
 
 import contextlib
+import errno
 import io
 import json
 import os
 import pathlib
 import pickle
 import random
+import re
 import tempfile
 import warnings
 import zipfile
@@ -73,15 +75,21 @@ def atomic_file(path: str | pathlib.Path, suffix: str) -> Iterator[pathlib.Path]
     """
     Write a file so that it is either complete or not there: the block writes to a temporary file
     in the same folder, which is flushed to disk and renamed onto the final path only when the block
-    ends normally. A crash or a Ctrl-C before then leaves the previous file, if any, untouched.
+    ends normally. A crash or a Ctrl-C before then leaves the previous file, if any, untouched; the
+    temporary file of a process killed during a save is removed by the next save into the folder.
 
     :param path: The file to write (``.suffix`` is added when it has none, as SB3 does)
     :param suffix: The file's suffix (``"zip"``, ``"pkl"``)
     :return: The temporary path to write to
+    :raises OSError: For a full disk, saying that the previous file is intact
     """
     final = final_path(path, suffix)
     final.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, name = tempfile.mkstemp(dir=final.parent, prefix=f".{final.name}.", suffix=f".{suffix}")
+    remove_abandoned_temporaries(final.parent)
+    # The writer's process id in the name tells a save in progress from one abandoned by a killed process
+    descriptor, name = tempfile.mkstemp(
+        dir=final.parent, prefix=f".{final.name}.{TEMPORARY_MARK}{os.getpid()}.", suffix=f".{suffix}"
+    )
     os.close(descriptor)
     temporary = pathlib.Path(name)
     try:
@@ -89,9 +97,48 @@ def atomic_file(path: str | pathlib.Path, suffix: str) -> Iterator[pathlib.Path]
         with open(temporary, "rb+") as file:
             os.fsync(file.fileno())
         os.replace(temporary, final)
-    except BaseException:
+    except BaseException as error:
         temporary.unlink(missing_ok=True)
+        if isinstance(error, OSError) and error.errno == errno.ENOSPC:
+            previous = f"the previous {final.name} is intact" if final.exists() else f"no {final.name} was written"
+            raise OSError(
+                errno.ENOSPC, f"No space left on the device to save {final} ({previous}): free space and save again"
+            ) from error
         raise
+
+
+#: The temporary files of :func:`atomic_file`: ``.<final name>.sb3-fasttd3-tmp-<writer's pid>.<random>.<suffix>``
+TEMPORARY_MARK = "sb3-fasttd3-tmp-"
+TEMPORARY_NAME = re.compile(rf"^\..+\.{TEMPORARY_MARK}(?P<pid>\d+)\.[^.]+\.(zip|pkl|pt)$")
+
+
+def remove_abandoned_temporaries(folder: pathlib.Path) -> list[pathlib.Path]:
+    """
+    Remove the temporary files that saves into ``folder`` left behind when their process was killed (SIGKILL, an
+    out-of-memory kill, a power cut: nothing ran to remove them). A temporary file of a live process is a save in
+    progress and is left alone.
+
+    :return: The files removed
+    """
+    removed = []
+    for path in folder.glob(".*"):
+        match = TEMPORARY_NAME.match(path.name)
+        if match is None or process_alive(int(match["pid"])):
+            continue
+        path.unlink(missing_ok=True)
+        removed.append(path)
+    return removed
+
+
+def process_alive(pid: int) -> bool:
+    """:return: Whether a process with this id runs (one of another user counts as running)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def read_checkpoint_data(path: str | pathlib.Path | Any) -> dict[str, Any]:
@@ -251,17 +298,22 @@ def replay_buffer_file(path: Any) -> Iterator[None]:
         ) from error
 
 
-def check_replay_buffer(buffer: Any, path: Any, n_envs: int, observation_space: spaces.Space) -> None:
+def check_replay_buffer(buffer: Any, path: Any, n_envs: int, observation_space: spaces.Space, action_dim: int) -> None:
     """
     :raises CheckpointError: If the buffer loaded from ``path`` is not a ``DeviceReplayBuffer`` of ``n_envs`` envs
-        with observations of ``observation_space``'s shapes
+        with observations of ``observation_space``'s shapes and actions of ``action_dim`` components
     """
     if not isinstance(buffer, DeviceReplayBuffer):
         raise CheckpointError(f"{path} holds a {type(buffer).__name__}, not a DeviceReplayBuffer saved by this package")
-    if buffer.n_envs != n_envs or buffer.obs_shapes != observation_shapes(observation_space):
+    if (
+        buffer.n_envs != n_envs
+        or buffer.obs_shapes != observation_shapes(observation_space)
+        or buffer.action_dim != action_dim
+    ):
         raise CheckpointError(
-            f"The replay buffer was saved for {buffer.n_envs} envs with observations {buffer.obs_shapes}, "
-            f"but this model has {n_envs} envs with {observation_shapes(observation_space)}"
+            f"The replay buffer was saved for {buffer.n_envs} envs with observations {buffer.obs_shapes} and "
+            f"{buffer.action_dim}-dimensional actions, but this model has {n_envs} envs with "
+            f"{observation_shapes(observation_space)} and {action_dim}-dimensional actions"
         )
 
 
@@ -381,6 +433,9 @@ class Checkpointing:
         that saved it (``distributed="auto"``; pass ``distributed=...`` to decide otherwise).
         """
         kwargs.setdefault("distributed", "auto")
+        if isinstance(path, (str, pathlib.Path)) and final_path(path, "zip").parent.is_dir():
+            # A run resumed from its folder: the temporary files of a save killed there go
+            remove_abandoned_temporaries(final_path(path, "zip").parent)
         wrapped_env = cls._wrap_env(maybe_make_env(env, 0), 0) if env is not None else None
         spaces_of = (None, None) if wrapped_env is None else (wrapped_env.observation_space, wrapped_env.action_space)
         check_checkpoint(path, cls.__name__, *spaces_of)
@@ -408,7 +463,7 @@ class Checkpointing:
             path = own if own.exists() else path
         with replay_buffer_file(path):
             super().load_replay_buffer(path, truncate_last_traj)
-        check_replay_buffer(self.replay_buffer, path, self.n_envs, self.observation_space)
+        check_replay_buffer(self.replay_buffer, path, self.n_envs, self.observation_space, self.policy.action_dim)
         self.replay_buffer.to(self.device)
 
 

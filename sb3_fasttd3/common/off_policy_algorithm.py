@@ -265,6 +265,8 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
                 optimize_memory_usage=self.optimize_memory_usage,
                 **self.replay_buffer_kwargs,
             )
+            # (A model saved in mid-rollout and loaded without its buffer starts a new rollout: nothing to train on)
+            self._rollout_position = (0, 0)
         # n-step returns are computed at sample time, so these may change between runs
         self.replay_buffer.set_n_step_return(self.n_steps, self.gamma)
         if not self._ranks.is_main:
