@@ -157,3 +157,14 @@ def test_target_update_interval():
     assert model._n_updates == 3 and all(th.equal(a, b) for a, b in zip(before, model.critic_target.parameters()))
     model.learn(2, reset_num_timesteps=False)
     assert not all(th.equal(a, b) for a, b in zip(before, model.critic_target.parameters()))
+
+
+def test_max_grad_norm_clips_the_networks_but_not_the_temperature():
+    # Adam moves log(alpha) by about the learning rate per step whatever the gradient's size, unless the gradient
+    # is clipped below Adam's epsilon (1e-8): as neither reference clips it, a tiny max_grad_norm leaves it alone
+    model = small_model(algorithm=FastSAC, max_grad_norm=1e-12, learning_starts=20, learning_rate=1e-3)
+    before = model.log_ent_coef.item()
+    model.learn(100)
+    temperature_steps = model._n_updates // model.policy_delay
+    assert temperature_steps >= 20
+    assert abs(model.log_ent_coef.item() - before) > 0.5 * temperature_steps * 1e-3

@@ -28,6 +28,8 @@ from tests.test_fasttd3 import counter_env
 
 FP32 = dict(batch_size=64, num_atoms=11, v_min=-100.0, v_max=100.0, amp=False, compile=False)
 SMALL_NETS = dict(net_arch=[32, 32])
+# (SimbaV2's AdamW weight decay of 3c52a3e, where the digests were recorded: the default is now 0)
+SIMBA_NETS = dict(net_arch=dict(pi=[32], qf=[32, 32]), optimizer_kwargs=dict(weight_decay=0.1))
 
 
 def trained(name: str) -> FastTD3 | FastSAC:
@@ -50,12 +52,12 @@ def trained(name: str) -> FastTD3 | FastSAC:
     if name == "simbav2-fasttd3":
         env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
         model = FastTD3("SimbaV2Policy", env, seed=5, learning_starts=20, **FP32,
-                        policy_kwargs=dict(net_arch=dict(pi=[32], qf=[32, 32])))  # fmt: skip
+                        policy_kwargs=SIMBA_NETS)  # fmt: skip
         return model.learn(200)
     if name == "simbav2-fastsac":
         env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
         model = FastSAC("SimbaV2Policy", env, seed=6, learning_starts=20, **FP32,
-                        policy_kwargs=dict(net_arch=dict(pi=[32], qf=[32, 32])))  # fmt: skip
+                        policy_kwargs=SIMBA_NETS)  # fmt: skip
         return model.learn(200)
     assert name == "terminations-nstep"
     env = counter_env(n_envs=2, max_steps=5, terminate_at=3)

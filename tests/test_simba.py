@@ -112,3 +112,21 @@ def test_simbav2_learns_pendulum():
 def test_simnorm_learns_pendulum():
     kwargs = {**PENDULUM, "policy_kwargs": {**PENDULUM["policy_kwargs"], "simnorm": 8}}
     assert_solves_pendulum(FastSAC("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=16, seed=0), seed=0, **kwargs), seed=0)
+
+
+@both_algorithms
+def test_simbav2_networks_get_no_weight_decay_by_default_and_mlps_the_papers(algorithm):
+    simba = algorithm("SimbaV2Policy", pendulum(), **SMALL_SIMBA)
+    mlp = algorithm("MlpPolicy", pendulum(), batch_size=64)
+    for model, decay in ((simba, 0.0), (mlp, 0.1)):
+        assert {
+            group["weight_decay"] for opt in (model.actor.optimizer, model.critic.optimizer) for group in opt.param_groups
+        } == {decay}
+
+
+def test_simnorm_in_an_mlp_follows_a_layer_norm_and_checkpoints_of_format_3_keep_their_layout():
+    mlp = make_network("mlp", 3, 2, [16, 8], th.nn.ReLU, simnorm_group_size=4)
+    assert [type(layer).__name__ for layer in mlp] == ["Linear", "ReLU", "Linear", "LayerNorm", "SimNorm", "Linear"]
+    old = make_network("mlp", 3, 2, [16, 8], th.nn.ReLU, simnorm_group_size=4, simnorm_layer_norm=False)
+    assert [type(layer).__name__ for layer in old] == ["Linear", "ReLU", "Linear", "SimNorm", "Linear"]
+    # (tests/test_checkpoint_fixtures.py loads a format-3 FastSAC with SimNorm MLPs, saved by 3c52a3e)

@@ -38,7 +38,11 @@ from sb3_fasttd3.version import __version__
 #: 2 (0.1.0): per-key observation normalisers, features extractors, the algorithm's name, RNG and rollout state
 #: 3 (0.2.0): FastSAC's actor as one network whose outputs are the mean and the log std (``net.*`` for
 #: ``latent_pi.*``, ``mu``, ``log_std``); the policies' ``network`` and ``simnorm`` arguments
-CHECKPOINT_FORMAT = 3
+#: 4 (0.2.0, later): a LayerNorm before the MLPs' SimNorm (``simnorm_layer_norm``); a format-3 checkpoint loads with its
+#: layout (``simnorm_layer_norm=False``)
+CHECKPOINT_FORMAT = 4
+#: The formats this version loads
+READABLE_FORMATS = (3, 4)
 #: The first bytes of every zip file
 ZIP_SIGNATURE = b"PK\x03\x04"
 
@@ -208,10 +212,11 @@ def check_checkpoint(
     saved_version = data.get("_fasttd3_version", "unknown")
     if saved_format is None:
         raise CheckpointError(f"{path} is not a {algorithm} checkpoint (no sb3-fasttd3 checkpoint format in its data)")
-    if saved_format != CHECKPOINT_FORMAT:
+    if saved_format not in READABLE_FORMATS:
+        readable = " and ".join(str(number) for number in READABLE_FORMATS)
         raise CheckpointError(
             f"{path} was saved by sb3-fasttd3 {saved_version} (checkpoint format {saved_format}); "
-            f"this sb3-fasttd3 {__version__} reads format {CHECKPOINT_FORMAT}. "
+            f"this sb3-fasttd3 {__version__} reads formats {readable}. "
             f"Load it with sb3-fasttd3=={saved_version}."
         )
     saved_algorithm = data.get("_fasttd3_algorithm")
@@ -315,6 +320,18 @@ def check_replay_buffer(buffer: Any, path: Any, n_envs: int, observation_space: 
             f"{buffer.action_dim}-dimensional actions, but this model has {n_envs} envs with "
             f"{observation_shapes(observation_space)} and {action_dim}-dimensional actions"
         )
+
+
+def earlier_layout(path: Any) -> dict[str, Any]:
+    """
+    :return: The saved attributes that build a checkpoint of an earlier format with its own layout, as SB3's
+        ``custom_objects``: format 3's policies had SimNorm straight after the Linear (``simnorm_layer_norm=False``)
+    """
+    data = read_checkpoint_data(path)
+    if data.get("_fasttd3_checkpoint_format") != 3 or "policy_kwargs" not in data:
+        return {}
+    policy_kwargs = json_to_data(json.dumps({"policy_kwargs": data["policy_kwargs"]}))["policy_kwargs"]
+    return {"policy_kwargs": {**policy_kwargs, "simnorm_layer_norm": False}}
 
 
 def rank_file(path: str | pathlib.Path, suffix: str, rank: int, rank_suffix: str) -> pathlib.Path:
@@ -439,6 +456,7 @@ class Checkpointing:
         wrapped_env = cls._wrap_env(maybe_make_env(env, 0), 0) if env is not None else None
         spaces_of = (None, None) if wrapped_env is None else (wrapped_env.observation_space, wrapped_env.action_space)
         check_checkpoint(path, cls.__name__, *spaces_of)
+        custom_objects = {**earlier_layout(path), **(custom_objects or {})}
         model = super().load(path, wrapped_env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if not model._ranks.is_main:
             restore_rank_state(model, path)

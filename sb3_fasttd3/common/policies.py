@@ -103,6 +103,7 @@ class DistributionalCritic(BaseModel):
     :param fused: Dtypes in which Linear+ReLU layers run fused (see :func:`~sb3_fasttd3.common.fused.fused_dtypes`)
     :param network: ``"mlp"`` or ``"simbav2"`` (see :func:`~sb3_fasttd3.common.simba.make_network`)
     :param simnorm_group_size: SimNorm on the penultimate features, with groups of this size (None: none)
+    :param simnorm_layer_norm: A LayerNorm before the MLP's SimNorm (see :func:`~sb3_fasttd3.common.simba.make_network`)
     :param initial_value: The MLP critics' expected value at initialisation (see :class:`FastPolicy`'s
         ``critic_initial_value``); None: PyTorch's initialisation
     """
@@ -126,6 +127,7 @@ class DistributionalCritic(BaseModel):
         network: str = "mlp",
         simnorm_group_size: int | None = None,
         initial_value: float | None = None,
+        simnorm_layer_norm: bool = True,
     ):
         super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=False)
         self.n_critics = n_critics
@@ -133,7 +135,15 @@ class DistributionalCritic(BaseModel):
         self.fused = fused
         action_dim = get_action_dim(action_space)
         self.q_networks = nn.ModuleList(
-            make_network(network, features_dim + action_dim, num_atoms, net_arch, activation_fn, simnorm_group_size)
+            make_network(
+                network,
+                features_dim + action_dim,
+                num_atoms,
+                net_arch,
+                activation_fn,
+                simnorm_group_size,
+                simnorm_layer_norm=simnorm_layer_norm,
+            )
             for _ in range(n_critics)
         )
         self.register_buffer("support", make_support(v_min, v_max, num_atoms))
@@ -247,6 +257,8 @@ class FastPolicy(BasePolicy):
         ``default_network``, ``"simbav2"`` for the ``SimbaV2Policy`` aliases)
     :param simnorm: SimNorm on the penultimate features: a group size for both networks, or
         ``dict(pi=..., qf=...)`` for either; None: no SimNorm
+    :param simnorm_layer_norm: A LayerNorm before the MLPs' SimNorm (the reference's layout; ``False``: the layout
+        of checkpoints of format 3, which load with it)
     :param features_extractor_class: SB3 features extractor of each network, built on the part of the
         observation space that network sees (default: ``FlattenExtractor``, ``CombinedExtractor`` for Dict spaces)
     :param features_extractor_kwargs: Keyword arguments of the features extractor
@@ -302,10 +314,13 @@ class FastPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.AdamW,
         optimizer_kwargs: dict[str, Any] | None = None,
         critic_initial_value: float | None = None,
+        simnorm_layer_norm: bool = True,
     ):
         optimizer_kwargs = dict(optimizer_kwargs or {})
         if optimizer_class is th.optim.AdamW:
-            optimizer_kwargs.setdefault("weight_decay", 0.1)
+            # SimbaV2 keeps its weights on the unit sphere and learns scalers and LERP rates, which a decay would
+            # pull toward 0: its paper and every SimbaV2 recipe use none
+            optimizer_kwargs.setdefault("weight_decay", 0.0 if (network or self.default_network) == "simbav2" else 0.1)
         if optimizer_class in (th.optim.Adam, th.optim.AdamW):
             # One kernel per step for all parameters, with the step count kept on the device (no host sync)
             optimizer_kwargs.setdefault("fused", True)
@@ -325,6 +340,7 @@ class FastPolicy(BasePolicy):
         self.net_arch = DEFAULT_NET_ARCH[self.network] if net_arch is None else net_arch
         self.activation_fn = activation_fn
         self.simnorm = simnorm
+        self.simnorm_layer_norm = simnorm_layer_norm
         groups = simnorm if isinstance(simnorm, dict) else {"pi": simnorm, "qf": simnorm}
         self.actor_simnorm, self.critic_simnorm = groups.get("pi"), groups.get("qf")
         self.n_critics = n_critics
@@ -399,6 +415,7 @@ class FastPolicy(BasePolicy):
             network=self.network,
             simnorm_group_size=self.critic_simnorm,
             initial_value=self.critic_initial_value,
+            simnorm_layer_norm=self.simnorm_layer_norm,
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -413,6 +430,7 @@ class FastPolicy(BasePolicy):
                 activation_fn=self.activation_fn,
                 network=self.network,
                 simnorm=self.simnorm,
+                simnorm_layer_norm=self.simnorm_layer_norm,
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
                 share_features_extractor=self.share_features_extractor,

@@ -172,6 +172,7 @@ def make_network(
     activation_fn: type[nn.Module],
     simnorm_group_size: int | None = None,
     squash_output: bool = False,
+    simnorm_layer_norm: bool = True,
 ) -> nn.Sequential:
     """
     :param network: ``"mlp"`` (SB3's ``create_mlp``) or ``"simbav2"`` (a :class:`SimbaV2Network` of
@@ -183,6 +184,9 @@ def make_network(
     :param simnorm_group_size: SimNorm on the penultimate features (for the MLP, in place of the last
         hidden layer's activation), with groups of this size; None: no SimNorm
     :param squash_output: A final tanh
+    :param simnorm_layer_norm: In the MLP, a LayerNorm before SimNorm, as the FastTD3 authors' SimbaV2 code and
+        TD-MPC2 have it (the group softmax then does not depend on the scale the last hidden layer drifts to);
+        ``False``: SimNorm straight after the Linear, the layout of checkpoint format 3
     :return: The network, as a ``Sequential`` (which :func:`~sb3_fasttd3.common.fused.mlp_forward` runs)
     """
     if network == "simbav2" and (not net_arch or len(set(net_arch)) != 1):
@@ -197,5 +201,8 @@ def make_network(
     layers = create_mlp(input_dim, output_dim, net_arch, activation_fn, squash_output=squash_output)
     if simnorm_group_size:
         # The activation of the last hidden layer: just before the output layer (and its tanh)
-        layers[-3 if squash_output else -2] = SimNorm(simnorm_group_size)
+        position = len(layers) - (3 if squash_output else 2)
+        layers[position] = SimNorm(simnorm_group_size)
+        if simnorm_layer_norm:
+            layers.insert(position, nn.LayerNorm(net_arch[-1]))
     return nn.Sequential(*layers)

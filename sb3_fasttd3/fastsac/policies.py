@@ -60,6 +60,7 @@ class GaussianActor(FastActor):
     :param network: ``"mlp"`` or ``"simbav2"`` (see :func:`~sb3_fasttd3.common.simba.make_network`); its
         ``2 * action_dim`` outputs are the mean and the unbounded log standard deviation
     :param simnorm_group_size: SimNorm on the penultimate features, with groups of this size (None: none)
+    :param simnorm_layer_norm: A LayerNorm before the MLP's SimNorm (see :func:`~sb3_fasttd3.common.simba.make_network`)
     """
 
     def __init__(
@@ -77,12 +78,16 @@ class GaussianActor(FastActor):
         fused: frozenset[th.dtype] = frozenset(),
         network: str = "mlp",
         simnorm_group_size: int | None = None,
+        simnorm_layer_norm: bool = True,
     ):
         super().__init__(observation_space, action_space, features_extractor, obs_normalizer, fused)
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
         self.net_arch, self.features_dim, self.activation_fn = net_arch, features_dim, activation_fn
         self.output_init_std, self.network, self.simnorm_group_size = output_init_std, network, simnorm_group_size
-        self.net = make_network(network, features_dim, 2 * self.action_dim, net_arch, activation_fn, simnorm_group_size)
+        self.simnorm_layer_norm = simnorm_layer_norm
+        self.net = make_network(
+            network, features_dim, 2 * self.action_dim, net_arch, activation_fn, simnorm_group_size, False, simnorm_layer_norm
+        )
         output_layer = self.net[-1]
         if isinstance(output_layer, nn.Linear):  # (SimbaV2's head has its own initialisation)
             nn.init.normal_(output_layer.weight[: self.action_dim], 0.0, output_init_std)
@@ -99,6 +104,7 @@ class GaussianActor(FastActor):
             "output_init_std": self.output_init_std,
             "network": self.network,
             "simnorm_group_size": self.simnorm_group_size,
+            "simnorm_layer_norm": self.simnorm_layer_norm,
         }
 
     def distribution(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
@@ -162,6 +168,7 @@ class FastSACPolicy(FastPolicy):
             self.fused,
             self.network,
             self.actor_simnorm,
+            simnorm_layer_norm=self.simnorm_layer_norm,
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:

@@ -31,6 +31,7 @@ class Actor(FastActor):
     :param fused: Dtypes in which Linear+ReLU layers run fused (see :func:`~sb3_fasttd3.common.fused.fused_dtypes`)
     :param network: ``"mlp"`` or ``"simbav2"`` (see :func:`~sb3_fasttd3.common.simba.make_network`)
     :param simnorm_group_size: SimNorm on the penultimate features, with groups of this size (None: none)
+    :param simnorm_layer_norm: A LayerNorm before the MLP's SimNorm (see :func:`~sb3_fasttd3.common.simba.make_network`)
     """
 
     def __init__(
@@ -46,12 +47,14 @@ class Actor(FastActor):
         fused: frozenset[th.dtype] = frozenset(),
         network: str = "mlp",
         simnorm_group_size: int | None = None,
+        simnorm_layer_norm: bool = True,
     ):
         super().__init__(observation_space, action_space, features_extractor, obs_normalizer, fused)
         self.net_arch, self.features_dim, self.activation_fn = net_arch, features_dim, activation_fn
         self.output_init_std, self.network, self.simnorm_group_size = output_init_std, network, simnorm_group_size
+        self.simnorm_layer_norm = simnorm_layer_norm
         self.mu = make_network(
-            network, features_dim, self.action_dim, net_arch, activation_fn, simnorm_group_size, squash_output=True
+            network, features_dim, self.action_dim, net_arch, activation_fn, simnorm_group_size, True, simnorm_layer_norm
         )
         output_layer = self.mu[-2]
         if isinstance(output_layer, nn.Linear):  # (SimbaV2's head has its own initialisation)
@@ -67,6 +70,7 @@ class Actor(FastActor):
             "output_init_std": self.output_init_std,
             "network": self.network,
             "simnorm_group_size": self.simnorm_group_size,
+            "simnorm_layer_norm": self.simnorm_layer_norm,
         }
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
@@ -102,6 +106,7 @@ class FastTD3Policy(FastPolicy):
             self.fused,
             self.network,
             self.actor_simnorm,
+            simnorm_layer_norm=self.simnorm_layer_norm,
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
