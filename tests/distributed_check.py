@@ -154,10 +154,12 @@ def resume(algorithm, folder: Path, phase: str) -> None:
     saved one) and trains on to 240. Each rank reports what it draws next, a batch, and the final state's digest.
     """
     if phase in ("uninterrupted", "first", "first-rank-0"):
-        model = algorithm("MlpPolicy", make_env(), distributed=True, **{**DISTRIBUTED, "normalize_reward": False})
+        # (The fitted support, which every rank must fit alike from the ranks' rewards and reward scale)
+        model = algorithm("MlpPolicy", make_env(), distributed=True, **{**DISTRIBUTED, "v_min": "auto", "v_max": "auto"})
         stop = None if phase == "uninterrupted" else SaveEveryRankAndStop(TRANSITIONS // 2, folder, phase == "first-rank-0")
         model.learn(TRANSITIONS, callback=stop)
-        report(num_timesteps=model.num_timesteps, digest=digest(model_state(model)))
+        supports = [model.critic.support, model.critic_target.support, model.reward_range]
+        report(num_timesteps=model.num_timesteps, digest=digest(model_state(model)), same_support=same_on_every_rank(supports))
         return
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -323,3 +323,30 @@ def test_soak_summary_against_hand_worked_figures():
     assert summary["rss_growth_mb"] == 80.0
     assert summary["rss_growth_mb_per_hour"] == pytest.approx(80.0 / (480 / 3600))
     assert summary["speed_at_end_vs_after_warmup"] == pytest.approx(180.0 / 200.0)
+
+
+def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_beaten(tmp_path, monkeypatch, capsys):
+    table = load_benchmark("defaults_table")
+    monkeypatch.setattr(table, "RESULTS", tmp_path)
+
+    def write(task: str, lane: str, rows: list[tuple[float, float]]) -> None:
+        (tmp_path / task).mkdir(exist_ok=True)
+        lines = ["wall_clock_s,transitions,gradient_steps,eval_return_mean,eval_return_std"]
+        lines += [f"{seconds},{100 * seconds},{10 * seconds},{value},1.0" for seconds, value in rows]
+        (tmp_path / task / f"{lane}_seed0.csv").write_text("\n".join(lines) + "\n")
+        (tmp_path / task / f"{lane}_seed0.json").write_text(json.dumps({"machine": {"cpu": "Test CPU"}}))
+
+    write("HalfCheetah-v5", "fasttd3-defaults", [(0.0, -1.0), (590.0, 3000.0), (660.0, 9999.0)])  # 660 s: past the budget
+    write("HalfCheetah-v5", "td3-paired", [(0.0, -1.0), (600.5, 1500.0)])
+    write("InvertedPendulum-v5", "fasttd3-defaults", [(600.0, 1000.0)])
+    write("InvertedPendulum-v5", "td3-paired", [(600.0, 1000.0)])
+    write("Hopper-v5", "fasttd3-defaults", [(600.0, 900.0)])
+    write("Hopper-v5", "td3-paired", [(600.0, 1800.0)])
+    monkeypatch.setattr(sys, "argv", ["defaults_table.py", "--at", "600"])
+    table.main()
+    printed = capsys.readouterr().out
+    assert "| HalfCheetah-v5 | 3000 | 59000 | 5900 | 1500 | 60050 | 6005 | 2.00 | beats |" in printed
+    assert "| InvertedPendulum-v5 | 1000 |" in printed and "tie (both solve)" in printed
+    assert "| Hopper-v5 | 900 |" in printed and "0.50 | loses |" in printed
+    assert "| Walker2d-v5 | not run |" in printed
+    assert "beats SB3 TD3 on 1 of 3 tasks run; processor: Test CPU" in printed

@@ -115,6 +115,7 @@ def test_ranks_stay_identical_only_rank_0_writes_and_checkpoints_move_between_ru
 @pytest.mark.parametrize("algo", ["fasttd3", "fastsac"])
 def test_a_two_rank_save_and_load_continues_as_the_uninterrupted_run_with_each_rank_its_own_randomness(tmp_path, algo):
     uninterrupted = results(launch("resume", algo, tmp_path / "uninterrupted", "uninterrupted"))
+    assert all(rank["same_support"] for rank in uninterrupted)  # the ranks fit one support from all their rewards
     first = results(launch("resume", algo, tmp_path / "run", "first"))
     assert [rank["num_timesteps"] for rank in first] == [TRANSITIONS // 2] * 2
     assert files_under(tmp_path / "run") == ["buffer.pkl", "buffer.rank1.pkl", "model.rank1.pt", "model.zip"]

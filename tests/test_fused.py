@@ -12,18 +12,24 @@ from sb3_fasttd3.common.acceleration import autocast
 from sb3_fasttd3.common.fused import fused_dtypes, kernel_works, mlp_forward
 
 needs_kernel = pytest.mark.skipif(not kernel_works(th.float32), reason="this torch build has no working fused kernel")
+#: bf16, where the CPU's oneDNN has a bf16 kernel: on an AVX2-only CPU (no AVX512-BF16 or AMX) it cannot create the
+#: fused primitive, the self-check says so, and the plain layers run (fused_dtypes(None) is then empty)
+BFLOAT16 = pytest.param(
+    th.bfloat16,
+    marks=pytest.mark.skipif(not kernel_works(th.bfloat16), reason="no fused bf16 kernel on this CPU (oneDNN, AVX2 only)"),
+)
 
 
 @needs_kernel
 @pytest.mark.parametrize("squash_output", [False, True])
-@pytest.mark.parametrize("amp", [False, True])
+@pytest.mark.parametrize("dtype", [th.float32, BFLOAT16])
 @pytest.mark.parametrize("input_grads", [(), (0,), (1,), (0, 1)])
-def test_fused_layers_match_the_plain_layers(squash_output, amp, input_grads):
+def test_fused_layers_match_the_plain_layers(squash_output, dtype, input_grads):
     # Two input blocks (as the critic's observations and actions), each with or without a gradient
     th.manual_seed(0)
     layers = nn.Sequential(*create_mlp(13, 5, [64, 32], nn.ReLU, squash_output=squash_output))
     blocks = [th.randn(256, 9, requires_grad=0 in input_grads), th.randn(256, 4, requires_grad=1 in input_grads)]
-    dtype = th.bfloat16 if amp else th.float32
+    amp = dtype == th.bfloat16
     results = []
     for use_fused in (False, True):
         layers.zero_grad(set_to_none=True)
@@ -61,7 +67,7 @@ def test_the_plain_layers_run_outside_the_fused_dtypes(monkeypatch):
 
 
 @needs_kernel
-@pytest.mark.parametrize("dtype", [th.float32, th.bfloat16])
+@pytest.mark.parametrize("dtype", [th.float32, BFLOAT16])
 def test_fused_kernel_operators(dtype):
     # Schema, fake (meta) implementation and aliasing of the operators compiled code calls
     assert kernel_works(dtype)  # registers them

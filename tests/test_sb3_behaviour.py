@@ -94,8 +94,9 @@ def test_replay_buffer_class_kwargs_and_memory_option(algorithm):
         algorithm("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(n_steps=3))
     with pytest.raises(ValueError, match=r"arguments \['tag'\] that DeviceReplayBuffer does not take"):
         algorithm("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(tag="x"))
-    with pytest.raises(ValueError, match="handle_timeout_termination=False is not supported"):
-        algorithm("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(handle_timeout_termination=False))
+    # SB3's handle_timeout_termination=False (truncations as terminations) is accepted; a non-bool is not
+    with pytest.raises(ValueError, match="handle_timeout_termination must be True .* or False .*, got 'no'"):
+        algorithm("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(handle_timeout_termination="no"))
 
 
 # ---------------------------------------------------------------------------------------- spaces
