@@ -95,7 +95,7 @@ def test_replay_buffer_class_kwargs_and_memory_option(algorithm):
     with pytest.raises(ValueError, match=r"arguments \['tag'\] that DeviceReplayBuffer does not take"):
         algorithm("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(tag="x"))
     # SB3's handle_timeout_termination=False (truncations as terminations) is accepted; a non-bool is not
-    with pytest.raises(ValueError, match="handle_timeout_termination must be True .* or False .*, got 'no'"):
+    with pytest.raises(ValueError, match=r"handle_timeout_termination must be True .* or False .*, got 'no'"):
         algorithm("MlpPolicy", "NoSuchEnv-v0", replay_buffer_kwargs=dict(handle_timeout_termination="no"))
 
 
