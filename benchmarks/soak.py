@@ -1,14 +1,20 @@
 """Soak run: train for a long wall-clock budget and watch memory and speed over time.
 
-Every ``--interval`` seconds of training it records the process's resident memory (RSS), the device
-memory (CUDA: allocated and reserved by torch), the transitions and gradient steps so far, and the
-rate of both over the last interval; it saves the model every ``--save-every`` seconds (as long runs
-do, through the atomic save). At the end it reports, after a warm-up (the first ``--warmup`` share
-of the run, when the buffer, the allocator and the caches settle), the growth of memory and the
-change of speed between the first and the last fifth of the rest, and writes a CSV, a JSON summary
-and a plot.
+Every ``--interval`` seconds of training it records the process's resident memory (RSS), the bytes
+malloc has handed out and not had back (glibc's ``mallinfo2``: a leak shows here before fragmentation
+blurs it in the RSS), the device memory (CUDA: allocated and reserved by torch), whether the replay
+buffer is full, the transitions and gradient steps so far, and the rate of both over the last interval;
+it saves the model every ``--save-every`` seconds (as long runs do, through the atomic save).
 
-    python benchmarks/soak.py --algo fasttd3 --env HalfCheetah-v5 --minutes 30 --threads 1
+At the end it judges the part of the run after the buffer has filled and after the warm-up (the first
+``--warmup`` share of the run): the RSS slope in MB/h fitted by least squares over every record there,
+the growth between its first and last fifth, and the speed of its last fifth against its first. It
+writes a CSV, a JSON summary and a plot. Size the buffer (``--buffer-size``) to fill within the first
+half of the run, or nothing after the fill is judged.
+
+    python benchmarks/soak.py --algo fastsac --env HalfCheetah-v5 --minutes 90 --buffer-size 131072 --threads 1
+    python benchmarks/soak.py --algo fasttd3 --env envpool/T1JoystickFlatTerrain-v1 --minutes 90 \
+        --buffer-size 131072 --threads 1
 """
 
 import argparse
@@ -27,10 +33,11 @@ from stable_baselines3.common.env_util import make_vec_env
 sys.path.insert(0, str(Path(__file__).parent))
 from common import load_hyperparams, machine_info, to_constructor_kwargs, write_csv
 
-from sb3_fasttd3.zoo import algorithm_classes
+from sb3_fasttd3.common.utils import malloc_in_use
+from sb3_fasttd3.zoo import algorithm_classes, backend_task, make_backend_env
 
-COLUMNS = ["seconds", "transitions", "gradient_steps", "rss_mb", "cuda_allocated_mb", "cuda_reserved_mb",
-           "transitions_per_s", "gradient_steps_per_s"]  # fmt: skip
+COLUMNS = ["seconds", "transitions", "gradient_steps", "buffer_full", "rss_mb", "malloc_in_use_mb",
+           "cuda_allocated_mb", "cuda_reserved_mb", "transitions_per_s", "gradient_steps_per_s"]  # fmt: skip
 
 
 class SoakRecorder(BaseCallback):
@@ -55,7 +62,9 @@ class SoakRecorder(BaseCallback):
             "seconds": round(seconds, 1),
             "transitions": self.model.num_timesteps,
             "gradient_steps": self.model._n_updates,
+            "buffer_full": int(self.model.replay_buffer.full),
             "rss_mb": round(self.process.memory_info().rss / 2**20, 1),
+            "malloc_in_use_mb": round((malloc_in_use() or 0) / 2**20, 1),
             "cuda_allocated_mb": round(th.cuda.memory_allocated() / 2**20, 1) if cuda else 0.0,
             "cuda_reserved_mb": round(th.cuda.memory_reserved() / 2**20, 1) if cuda else 0.0,
             "transitions_per_s": round((self.model.num_timesteps - last_transitions) / elapsed, 1),
@@ -76,27 +85,42 @@ class SoakRecorder(BaseCallback):
         return seconds < self.budget
 
 
+def fitted_slope_per_hour(rows: list[dict], key: str) -> float:
+    """:return: The least-squares slope of ``key`` against time over ``rows``, per hour."""
+    hours = np.array([row["seconds"] for row in rows]) / 3600
+    return float(np.polyfit(hours, np.array([row[key] for row in rows], dtype=float), 1)[0])
+
+
 def summarize(rows: list[dict], warmup: float) -> dict:
-    """Memory growth and speed change after the warm-up: the last fifth of the rest against its first fifth."""
-    seconds = np.array([row["seconds"] for row in rows])
-    settled = [row for row, t in zip(rows, seconds) if t >= warmup * seconds[-1] and row["transitions_per_s"] > 0]
-    fifth = max(1, len(settled) // 5)
-    first, last = settled[:fifth], settled[-fifth:]
+    """
+    Memory and speed over the records after the buffer filled and after the warm-up: fitted slopes, and the
+    last fifth against the first.
+    """
+    end = rows[-1]["seconds"]
+    filled_at = next((row["seconds"] for row in rows if row["buffer_full"]), None)
+    start = None if filled_at is None else max(warmup * end, filled_at)
+    judged = [row for row in rows if start is not None and row["seconds"] >= start and row["transitions_per_s"] > 0]
+    summary: dict = {"buffer_filled_at_s": filled_at, "judged_from_s": start, "records_judged": len(judged)}
+    if len(judged) < 5:
+        return {**summary, "verdict": "too few records after the buffer filled: size it to fill in the first half"}
+    fifth = len(judged) // 5
+    first, last = judged[:fifth], judged[-fifth:]
 
     def mean(part, key):
         return float(np.mean([row[key] for row in part]))
 
-    hours = max((last[-1]["seconds"] - first[0]["seconds"]) / 3600, 1e-9)
     return {
-        "rss_mb_after_warmup": mean(first, "rss_mb"),
-        "rss_mb_at_end": mean(last, "rss_mb"),
+        **summary,
+        "rss_slope_mb_per_hour": fitted_slope_per_hour(judged, "rss_mb"),
+        "malloc_in_use_slope_mb_per_hour": fitted_slope_per_hour(judged, "malloc_in_use_mb"),
+        "rss_mb_first_fifth": mean(first, "rss_mb"),
+        "rss_mb_last_fifth": mean(last, "rss_mb"),
         "rss_growth_mb": mean(last, "rss_mb") - mean(first, "rss_mb"),
-        "rss_growth_mb_per_hour": (mean(last, "rss_mb") - mean(first, "rss_mb")) / hours,
         "rss_max_mb": max(row["rss_mb"] for row in rows),
         "cuda_reserved_growth_mb": mean(last, "cuda_reserved_mb") - mean(first, "cuda_reserved_mb"),
-        "transitions_per_s_after_warmup": mean(first, "transitions_per_s"),
-        "transitions_per_s_at_end": mean(last, "transitions_per_s"),
-        "speed_at_end_vs_after_warmup": mean(last, "transitions_per_s") / mean(first, "transitions_per_s"),
+        "transitions_per_s_first_fifth": mean(first, "transitions_per_s"),
+        "transitions_per_s_last_fifth": mean(last, "transitions_per_s"),
+        "speed_last_vs_first_fifth": mean(last, "transitions_per_s") / mean(first, "transitions_per_s"),
     }
 
 
@@ -109,6 +133,10 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     minutes = [row["seconds"] / 60 for row in rows]
     figure, (memory, speed) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     memory.plot(minutes, [row["rss_mb"] for row in rows], label="process RSS")
+    memory.plot(minutes, [row["malloc_in_use_mb"] for row in rows], label="malloc in use")
+    filled_at = next((row["seconds"] / 60 for row in rows if row["buffer_full"]), None)
+    if filled_at is not None:
+        memory.axvline(filled_at, color="grey", linestyle=":", label="buffer full")
     if any(row["cuda_reserved_mb"] for row in rows):
         memory.plot(minutes, [row["cuda_reserved_mb"] for row in rows], label="CUDA reserved")
     memory.set_ylabel("MiB")
@@ -129,6 +157,7 @@ def main() -> None:
     parser.add_argument("--interval", type=float, default=30.0, help="seconds between two records")
     parser.add_argument("--save-every", type=float, default=300.0, help="seconds between two saves of the model")
     parser.add_argument("--warmup", type=float, default=0.2, help="share of the run left out of the summary")
+    parser.add_argument("--buffer-size", type=int, default=None, help="transitions over all envs (default: the entry's)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "soak")
@@ -136,11 +165,19 @@ def main() -> None:
 
     th.set_num_threads(args.threads)
     entry, hyperparams = load_hyperparams(args.algo, args.env)
-    env = make_vec_env(args.env, n_envs=int(hyperparams.get("n_envs", 1)), seed=args.seed)
+    if args.buffer_size is not None:
+        hyperparams["buffer_size"] = args.buffer_size
+    n_envs = int(hyperparams.get("n_envs", 1))
+    if backend_task(args.env) is not None:
+        # envpool/<task> or playground/<task>: one batched env (EnvPool workers limited to the torch threads)
+        env_kwargs = {"num_threads": args.threads} if args.env.startswith("envpool/") else {}
+        env = make_backend_env(args.env, n_envs, args.seed, env_kwargs)
+    else:
+        env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed)
     kwargs = to_constructor_kwargs(hyperparams, env.action_space.shape[0])
     model = algorithm_classes()[args.algo](hyperparams.get("policy", "MlpPolicy"), env, seed=args.seed, **kwargs)
     args.out.mkdir(parents=True, exist_ok=True)
-    name = f"{args.algo}_{args.env}"
+    name = f"{args.algo}_{args.env.replace('/', '-')}"
     with tempfile.TemporaryDirectory() as folder:
         recorder = SoakRecorder(args.minutes * 60, args.interval, args.save_every, Path(folder))
         model.learn(10**12, callback=recorder)

@@ -311,18 +311,25 @@ def test_gradient_step_flops_count_the_matmuls_of_a_train_step():
 
 def test_soak_summary_against_hand_worked_figures():
     soak = load_benchmark("soak")
-    # 10 records: RSS 100 MB during the warm-up (first 20%), then 100 + 10 MB per record; speed 200/s, then 180/s
+    # 12 records a minute apart: the buffer full from record 3 (180 s) on; RSS 100 MB, then 10 MB more per record from
+    # record 4 on (600 MB/h); malloc in use flat at 50 MB; speed 200/s, then 180/s from record 8 on
     rows = [
-        {"seconds": 60.0 * (i + 1), "rss_mb": 100.0 + 10 * max(i - 1, 0), "cuda_reserved_mb": 0.0,
-         "transitions_per_s": 200.0 if i < 6 else 180.0}
-        for i in range(10)
+        {"seconds": 60.0 * i, "buffer_full": int(i >= 3), "rss_mb": 100.0 + 10 * max(i - 3, 0), "malloc_in_use_mb": 50.0,
+         "cuda_reserved_mb": 0.0, "transitions_per_s": 200.0 if i < 8 else 180.0}
+        for i in range(12)
     ]  # fmt: skip
     summary = soak.summarize(rows, warmup=0.2)
-    # After the warm-up (seconds >= 120): records 1-9; fifths of 9 records: one record each, 1 and 9
-    assert summary["rss_mb_after_warmup"] == 100.0 and summary["rss_mb_at_end"] == 180.0
-    assert summary["rss_growth_mb"] == 80.0
-    assert summary["rss_growth_mb_per_hour"] == pytest.approx(80.0 / (480 / 3600))
-    assert summary["speed_at_end_vs_after_warmup"] == pytest.approx(180.0 / 200.0)
+    # Judged from the fill (180 s, later than 20% of 660 s): records 3-11, one record per fifth of 9
+    assert summary["buffer_filled_at_s"] == 180.0 and summary["judged_from_s"] == 180.0
+    assert summary["records_judged"] == 9
+    assert summary["rss_mb_first_fifth"] == 100.0 and summary["rss_mb_last_fifth"] == 180.0
+    # Least squares over records 3-11 (RSS 100, 110, ..., 180, exactly linear from record 3 on): 10 MB a minute
+    assert summary["rss_slope_mb_per_hour"] == pytest.approx(600.0)
+    assert summary["malloc_in_use_slope_mb_per_hour"] == pytest.approx(0.0, abs=1e-9)
+    assert summary["speed_last_vs_first_fifth"] == pytest.approx(180.0 / 200.0)
+    # A buffer that never fills leaves nothing to judge, and says so
+    unfilled = soak.summarize([{**row, "buffer_full": 0} for row in rows], warmup=0.2)
+    assert unfilled["records_judged"] == 0 and "fill" in unfilled["verdict"]
 
 
 def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_beaten(tmp_path, monkeypatch, capsys):

@@ -223,7 +223,6 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
             self.actor.optimizer: hyper_weights(self.actor),
             self.critic.optimizer: [w for w in hyper_weights(self.critic) if any(w is p for p in self._critic_trained_params)],
         }
-        # Running statistics of normalisation layers in custom features extractors: copied, as SB3's TD3 does
         self._critic_batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self._critic_target_batch_norm_stats = get_parameters_by_name(self.critic_target, ["running_"])
 
@@ -324,6 +323,7 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
             project_to_sphere(sphere_weights)
         return gradient_norm
 
+    @th.no_grad()  # else each in-place update extends a graph held by the targets (6.5 KB a step, never freed)
     def _update_critic_target(self) -> None:
         """Move the critic targets toward the critics by ``tau``; copy their normalisation statistics, as SB3's TD3 does."""
         th._foreach_lerp_(self._critic_target_params, self._critic_params, self.tau)

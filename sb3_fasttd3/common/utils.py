@@ -1,6 +1,7 @@
 """Small helpers shared by the algorithms."""
 
 import contextlib
+import ctypes
 import math
 import signal
 import threading
@@ -152,3 +153,27 @@ class DeviceMeans:
         self._weights.clear()
         self._counts.clear()
         return means
+
+
+class _MallInfo2(ctypes.Structure):
+    """glibc's ``struct mallinfo2``."""
+
+    _fields_ = [
+        (name, ctypes.c_size_t)
+        for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")
+    ]
+
+
+def malloc_in_use() -> int | None:
+    """
+    :return: The bytes the C allocator (glibc's malloc) has handed out and not had back, or None without glibc 2.33+.
+        A leak in native code (an autograd graph that keeps growing, say) shows here at once, where the process's
+        RSS also moves with fragmentation and freed pages kept for reuse.
+    """
+    try:
+        mallinfo2 = ctypes.CDLL("libc.so.6").mallinfo2
+    except (OSError, AttributeError):
+        return None
+    mallinfo2.restype = _MallInfo2
+    info = mallinfo2()
+    return info.uordblks + info.hblkhd
