@@ -24,8 +24,16 @@ def machine_info() -> dict[str, Any]:
             cpu = next(line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            flags = next((line.split(":", 1)[1].split() for line in cpuinfo if line.startswith("flags")), [])
+    except OSError:
+        flags = []
     return {
         "cpu": cpu,
+        # Whether the processor multiplies bf16 matrices in hardware (AMX or AVX512-BF16): amp="auto" trains in bf16
+        "bf16_units": "amx_bf16" in flags or "avx512_bf16" in flags,
+        "cpu_capability": th.backends.cpu.get_cpu_capability(),
         "cores": os.cpu_count(),
         "torch": th.__version__,
         "torch_threads": th.get_num_threads(),

@@ -3,7 +3,10 @@
 Reads the runs of ``bash benchmarks/run_learning.sh defaults`` (``results/<task>/fasttd3-defaults_seed0.csv`` and
 ``td3-paired_seed0.csv``, written side by side, each on its own core) and prints, per task, each run's last evaluation
 at the budget with the transitions and gradient updates behind it, their ratio and the verdict. A task both solve
-(a return at its ceiling) is a tie, which does not count as beaten. The processor comes from the runs' metadata.
+(a return at its ceiling) is a tie, which does not count as beaten. Where the task has a shipped entry and
+``bash benchmarks/run_learning.sh shipped`` has run it (``fasttd3-shipped_seed0.csv``), the defaults' return is also
+given as a share of the entry's at the same budget (the target: at least 80%). The processor comes from the runs'
+metadata.
 
     python benchmarks/defaults_table.py [--at SECONDS]
 """
@@ -20,6 +23,8 @@ TASKS = [
 ]
 #: Returns at which a task is solved: two runs at or above it are a tie
 CEILINGS = {"InvertedPendulum-v5": 1000.0, "InvertedDoublePendulum-v5": 9300.0}
+#: The share of its shipped entry's return that the defaults must reach
+ENTRY_SHARE_TARGET = 0.8
 
 
 def last_row_within(path: Path, seconds: float) -> dict[str, float] | None:
@@ -48,15 +53,16 @@ def main() -> None:
     args = parser.parse_args()
     print(
         f"| task | FastTD3 defaults at {args.at:.0f} s | transitions | updates | SB3 TD3 | transitions | updates "
-        "| ratio | verdict |"
+        "| ratio | verdict | shipped entry | defaults / entry |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|")
     beaten, compared, processors = 0, 0, set()
+    entries_reached, entries_compared = 0, 0
     for task in TASKS:
         ours = last_row_within(RESULTS / task / "fasttd3-defaults_seed0.csv", args.at)
         theirs = last_row_within(RESULTS / task / "td3-paired_seed0.csv", args.at)
         if ours is None or theirs is None:
-            print(f"| {task} | not run | | | | | | | |")
+            print(f"| {task} | not run | | | | | | | | | |")
             continue
         metadata = json.loads((RESULTS / task / "fasttd3-defaults_seed0.json").read_text())
         processors.add(metadata["machine"]["cpu"])
@@ -64,12 +70,24 @@ def main() -> None:
         outcome = verdict(task, ours["eval_return_mean"], theirs["eval_return_mean"])
         beaten += outcome == "beats"
         ratio = ours["eval_return_mean"] / theirs["eval_return_mean"] if theirs["eval_return_mean"] > 0 else float("nan")
+        entry = last_row_within(RESULTS / task / "fasttd3-shipped_seed0.csv", args.at)
+        entry_cells = "| |"
+        if entry is not None:
+            share = ours["eval_return_mean"] / entry["eval_return_mean"] if entry["eval_return_mean"] > 0 else float("nan")
+            entries_compared += 1
+            entries_reached += share >= ENTRY_SHARE_TARGET
+            entry_cells = f"| {entry['eval_return_mean']:.0f} | {100 * share:.0f}% |"
         print(
             f"| {task} | {ours['eval_return_mean']:.0f} | {ours['transitions']:.0f} | {ours['gradient_steps']:.0f} "
             f"| {theirs['eval_return_mean']:.0f} | {theirs['transitions']:.0f} | {theirs['gradient_steps']:.0f} "
-            f"| {ratio:.2f} | {outcome} |"
+            f"| {ratio:.2f} | {outcome} {entry_cells}"
         )
     print(f"\nFastTD3 with its defaults beats SB3 TD3 on {beaten} of {compared} tasks run; processor: {', '.join(processors)}")
+    if entries_compared:
+        print(
+            f"It reaches {100 * ENTRY_SHARE_TARGET:.0f}% of its shipped entry's return on {entries_reached} of the "
+            f"{entries_compared} tasks whose entry has run"
+        )
 
 
 if __name__ == "__main__":

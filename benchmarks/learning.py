@@ -1,9 +1,11 @@
 """Learning benchmark: one algorithm, one task, one seed, a fixed wall-clock (or timestep) budget.
 
 Trains with the algorithm's tuned zoo-format hyperparameters (FastTD3 and FastSAC: the package's
-``hyperparams/fasttd3.yml`` / ``fastsac.yml``; SB3 TD3/SAC and sb3-contrib TQC: the installed rl_zoo3's own
-files, not retyped), evaluates deterministically on separate envs every ``--eval-every`` seconds
-of *training* wall-clock (evaluation time is excluded from the clock), and writes a CSV of
+``hyperparams/fasttd3.yml`` / ``fastsac.yml``; SB3 TD3/SAC and sb3-contrib TQC and CrossQ: the installed
+rl_zoo3's own files, not retyped), evaluates deterministically on separate envs every ``--eval-every`` seconds
+of *training* wall-clock (evaluation time is excluded from the clock) or, with
+``--eval-every-transitions``, every that many transitions (the first evaluation at or after each
+multiple: tables per unit of work that do not depend on the processor), and writes a CSV of
 ``wall_clock_s, transitions, gradient_steps, eval_return_mean, eval_return_std`` with a JSON
 file of metadata (command, hyperparameters, machine, threads) next to it.
 
@@ -25,7 +27,7 @@ from pathlib import Path
 import torch as th
 import torch.distributed as dist
 import yaml
-from sb3_contrib import TQC
+from sb3_contrib import TQC, CrossQ
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -40,18 +42,29 @@ from sb3_fasttd3.common.distributed import is_main_process, launched_ranks
 from sb3_fasttd3.presets import CPU, CPU_N_ENVS
 from sb3_fasttd3.zoo import algorithm_classes, backend_task, make_backend_env
 
-ALGOS = {**algorithm_classes(), "td3": TD3, "sac": SAC, "tqc": TQC}
+ALGOS = {**algorithm_classes(), "td3": TD3, "sac": SAC, "tqc": TQC, "crossq": CrossQ}
 COLUMNS = ["wall_clock_s", "transitions", "gradient_steps", "eval_return_mean", "eval_return_std"]
 
 
 class WallClockEvaluation(BaseCallback):
-    """Evaluate every ``every`` seconds of training time and stop after ``budget`` seconds."""
+    """
+    Evaluate every ``every`` seconds of training time, or every ``every_transitions`` transitions where given,
+    and stop after ``budget`` seconds.
+    """
 
     def __init__(
-        self, eval_env: VecEnv, budget: float, every: float, n_episodes: int, csv_path: Path, dump_logs: bool = False
+        self,
+        eval_env: VecEnv,
+        budget: float,
+        every: float,
+        n_episodes: int,
+        csv_path: Path,
+        dump_logs: bool = False,
+        every_transitions: int | None = None,
     ):
         super().__init__()
         self.eval_env, self.budget, self.every, self.n_episodes = eval_env, budget, every, n_episodes
+        self.every_transitions = every_transitions
         self.csv_path = csv_path
         self.dump_logs = dump_logs
         self.rows: list[dict] = []
@@ -83,9 +96,13 @@ class WallClockEvaluation(BaseCallback):
         self.start = time.perf_counter()
         self.next_evaluation = 0.0
 
+    def _transitions(self) -> int:
+        return self.model.num_timesteps * launched_ranks()
+
     def _on_step(self) -> bool:
         elapsed = self.training_seconds()
-        evaluate, go_on = elapsed >= self.next_evaluation, elapsed < self.budget
+        due = self._transitions() if self.every_transitions else elapsed
+        evaluate, go_on = due >= self.next_evaluation, elapsed < self.budget
         if launched_ranks() > 1:
             # Rank 0's clock decides for every rank (each rank must make the same number of steps)
             decision = th.tensor([evaluate, go_on])
@@ -94,7 +111,11 @@ class WallClockEvaluation(BaseCallback):
         if evaluate:
             if is_main_process():
                 self._evaluate()
-            self.next_evaluation += self.every
+            if self.every_transitions:
+                # A vector step adds n_envs transitions: the next multiple after the ones this step passed
+                self.next_evaluation = (self._transitions() // self.every_transitions + 1) * self.every_transitions
+            else:
+                self.next_evaluation += self.every
         return go_on
 
     def _on_training_end(self) -> None:
@@ -119,6 +140,9 @@ def main() -> None:
     parser.add_argument("--budget-seconds", type=float, default=1800.0, help="training wall-clock budget")
     parser.add_argument("--timesteps", type=int, default=None, help="transitions budget (default: the entry's n_timesteps)")
     parser.add_argument("--eval-every", type=float, default=60.0, help="seconds of training between evaluations")
+    parser.add_argument(
+        "--eval-every-transitions", type=int, default=None, help="evaluate every N transitions instead (over all envs)"
+    )
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
@@ -194,7 +218,13 @@ def main() -> None:
     if args.log_dir is not None and launched_ranks() == 1:
         model.set_logger(configure(str(args.log_dir), ["csv", "tensorboard"]))
     callback = WallClockEvaluation(
-        eval_env, args.budget_seconds, args.eval_every, args.eval_episodes, out, dump_logs=args.log_dir is not None
+        eval_env,
+        args.budget_seconds,
+        args.eval_every,
+        args.eval_episodes,
+        out,
+        dump_logs=args.log_dir is not None,
+        every_transitions=args.eval_every_transitions,
     )
     # With --log-dir, logs are written at the evaluations only (SB3's log_interval would take the episode means away)
     model.learn(timesteps, callback=callback, **(dict(log_interval=None) if args.log_dir is not None else {}))

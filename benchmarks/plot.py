@@ -10,7 +10,9 @@ return at the largest ``--at`` point or else of the final return), and prints ma
   ``--threshold``), the best and final returns and the transitions;
 - across seeds, the time to each threshold: the interquartile mean (IQM) with its 95% stratified bootstrap
   interval, the median, the worst seed and how many seeds reached it;
-- with ``--at``, the return at those training wall-clocks across seeds: IQM [95% CI], median, worst seed.
+- with ``--at``, the return at those training wall-clocks across seeds: IQM [95% CI], median, worst seed;
+  with ``--at-transitions``, the same at those numbers of transitions (runs evaluated every N transitions,
+  ``learning.py --eval-every-transitions``).
 
 The IQM and its intervals are rliable's (``aggregate_iqm``, ``get_interval_estimates``: a score matrix of
 (seeds, 1 task), resampled over seeds, percentile intervals, ``--reps`` resamples, the resampling generator
@@ -37,6 +39,7 @@ selection a name of their own (``<task>_<name>_profile.png``), and ``--markdown 
 import argparse
 import contextlib
 import csv
+import json
 from collections import defaultdict
 from collections.abc import Iterator
 from pathlib import Path
@@ -79,11 +82,31 @@ BOOTSTRAP_SEED = 0
 BOOTSTRAP_REPS = 5000
 PROFILE_REPS = 2000  # rliable's default for profiles
 LATE = 1.0  # seconds an evaluation may land after the wall-clock it was due at
+LATE_TRANSITIONS = 0.01  # share of a transitions count an evaluation may land after it (the vector step it ends)
 # The IQM of resamples holding kept +inf values, capped so that the bootstrap percentiles stay defined (numpy's
 # interpolation between two infinities is nan); mapped back to +inf afterwards
 CAP = np.finfo(np.float64).max
 
 Run = dict[str, np.ndarray]
+
+#: The processors of the runs recorded before the metadata said whether a processor has bf16 units
+#: (benchmarks/README.md, "Machines")
+KNOWN_PROCESSORS = {
+    "Intel(R) Xeon(R) Processor": "Intel Xeon, AMX (bf16 units)",
+    "Intel(R) Xeon(R) Processor @ 2.00GHz": "Intel Xeon, AVX-512 (no bf16 units)",
+    "AMD EPYC": "AMD EPYC, AVX2 (no bf16 units)",
+}
+
+
+def processor(metadata_path: Path) -> str:
+    """:return: The processor a run's metadata (``learning.py``'s JSON) names, and whether it has bf16 units."""
+    if not metadata_path.exists():
+        return "unknown"
+    machine = json.loads(metadata_path.read_text()).get("machine", {})
+    cpu = machine.get("cpu", "unknown")
+    if "bf16_units" in machine:
+        return f"{cpu} ({'bf16 units' if machine['bf16_units'] else 'no bf16 units'})"
+    return KNOWN_PROCESSORS.get(cpu, cpu)
 
 
 def read_runs(task_folder: Path, seeds: list[int] | None = None) -> dict[str, list[Run]]:
@@ -101,6 +124,7 @@ def read_runs(task_folder: Path, seeds: list[int] | None = None) -> dict[str, li
         if rows:
             run = {key: np.array([float(row[key]) for row in rows]) for key in rows[0]}
             run["seed"] = np.array(int(seed))
+            run["processor"] = np.array(processor(path.with_suffix(".json")))
             runs[algo].append(run)
     for seeds_of_algo in runs.values():
         seeds_of_algo.sort(key=lambda run: int(run["seed"]))  # seed10 after seed9, not after seed1
@@ -119,22 +143,27 @@ def time_to_threshold(run: Run, threshold: float) -> float:
     return np.inf if seconds is None else seconds
 
 
-def trained_for(run: Run, seconds: float) -> bool:
-    """Whether the run's training lasted ``seconds`` (its last evaluation is at the end of its budget)."""
-    return bool(run["wall_clock_s"][-1] >= seconds - LATE)
+def lateness(point: float, x: str) -> float:
+    """How far after ``point`` (seconds, or transitions where ``x`` is ``"transitions"``) an evaluation due there lands."""
+    return LATE_TRANSITIONS * point if x == "transitions" else LATE
 
 
-def return_at(run: Run, seconds: float) -> float:
-    """The last evaluation at or before ``seconds`` of training wall-clock (the run's return at that budget)."""
-    done = np.flatnonzero(run["wall_clock_s"] <= seconds + LATE)
+def trained_for(run: Run, point: float, x: str = "wall_clock_s") -> bool:
+    """Whether the run's training lasted ``point`` (seconds, or transitions with ``x="transitions"``)."""
+    return bool(run[x][-1] >= point - lateness(point, x))
+
+
+def return_at(run: Run, point: float, x: str = "wall_clock_s") -> float:
+    """The last evaluation at or before ``point`` of training wall-clock, or of transitions (the return at that budget)."""
+    done = np.flatnonzero(run[x] <= point + lateness(point, x))
     if not len(done):
-        raise ValueError(f"the run has no evaluation by {seconds} s")
+        raise ValueError(f"the run has no evaluation by {point} ({x})")
     return float(run["eval_return_mean"][done[-1]])
 
 
-def returns_at(seeds: list[Run], seconds: float) -> np.ndarray:
-    """:return: The return at ``seconds`` of each run that trained that long; the runs that ended earlier are left out."""
-    return np.array([return_at(run, seconds) for run in seeds if trained_for(run, seconds)], dtype=np.float64)
+def returns_at(seeds: list[Run], point: float, x: str = "wall_clock_s") -> np.ndarray:
+    """:return: The return at ``point`` of each run that trained that long; the runs that ended earlier are left out."""
+    return np.array([return_at(run, point, x) for run in seeds if trained_for(run, point, x)], dtype=np.float64)
 
 
 @contextlib.contextmanager
@@ -292,39 +321,51 @@ def seeds_cell(seeds: list[Run]) -> str:
     return str(len(seeds))
 
 
+def processors_cell(seeds: list[Run]) -> str:
+    """The processors the seeds ran on (each once, in seed order)."""
+    return "; ".join(dict.fromkeys(str(run.get("processor", "unknown")) for run in seeds))
+
+
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return "\n".join(lines + ["| " + " | ".join(cells) + " |" for cells in rows])
 
 
-def returns_table(task: str, runs: dict[str, list[Run]], points: list[float], reps: int = BOOTSTRAP_REPS) -> str:
+def returns_table(
+    task: str, runs: dict[str, list[Run]], points: list[float], reps: int = BOOTSTRAP_REPS, x: str = "wall_clock_s"
+) -> str:
     """
-    One row per algorithm: the seeds, then at each training wall-clock in ``points`` the IQM of the return
-    across seeds with its 95% stratified bootstrap interval, the median and the worst seed, and last the
-    return of each seed at the last point. Runs that ended before a point are left out there, and counted.
+    One row per algorithm: the seeds, then at each training wall-clock in ``points`` (or each number of
+    transitions, with ``x="transitions"``) the IQM of the return across seeds with its 95% stratified bootstrap
+    interval, the median and the worst seed, and last the return of each seed at the last point. Runs that
+    ended before a point are left out there, and counted.
     """
+
+    def at(point: float) -> str:
+        return f"{point:,.0f} transitions" if x == "transitions" else f"{point:.0f} s"
+
     header = [task, "seeds"]
-    for seconds in points:
-        header += [f"return at {seconds:.0f} s: IQM [95% CI]", "median", "worst seed"]
-    header.append(f"per seed at {points[-1]:.0f} s")
+    for point in points:
+        header += [f"return at {at(point)}: IQM [95% CI]", "median", "worst seed"]
+    header.append(f"per seed at {at(points[-1])}")
     rows = []
     for algo, seeds in sorted(runs.items()):
         cells = [LABELS.get(algo, algo), seeds_cell(seeds)]
-        for seconds in points:
-            returns = returns_at(seeds, seconds)
+        for point in points:
+            returns = returns_at(seeds, point, x)
             left_out = len(seeds) - len(returns)
             if not len(returns):
-                cells += [f"no run trained {seconds:.0f} s", "", ""]
+                cells += [f"no run trained {at(point)}", "", ""]
                 continue
             iqm, low, high = iqm_interval(returns, reps)
             interval = f"{format_return(iqm)} [{format_return(low)}, {format_return(high)}]"
             if left_out:
-                interval += f" ({len(returns)} of {len(seeds)} seeds: {left_out} ended before {seconds:.0f} s)"
+                interval += f" ({len(returns)} of {len(seeds)} seeds: {left_out} ended before {at(point)})"
             cells += [interval, format_return(float(np.median(returns))), format_return(float(returns.min()))]
         last = points[-1]
         cells.append(
             "; ".join(
-                format_return(return_at(run, last)) if trained_for(run, last) else f"ended at {run['wall_clock_s'][-1]:.0f} s"
+                format_return(return_at(run, last, x)) if trained_for(run, last, x) else f"ended at {at(run[x][-1])}"
                 for run in seeds
             )
         )
@@ -332,13 +373,30 @@ def returns_table(task: str, runs: dict[str, list[Run]], points: list[float], re
     return markdown_table(header, rows)
 
 
+def work_to_threshold(seeds: list[Run], threshold: float, x: str) -> str:
+    """
+    The transitions or gradient updates (``x``) each seed took to ``threshold``: their IQM and the worst seed's,
+    ``> B`` where unreached seeds make them infinite (B: the most any unreached seed had done).
+    """
+    work = np.array([np.inf if (at := first_time_reaching(run, threshold, x)) is None else at for run in seeds])
+    done = max((float(run[x][-1]) for run, at in zip(seeds, work) if np.isinf(at)), default=0.0)
+
+    def cell(value: float) -> str:
+        return f"> {done:,.0f}" if np.isinf(value) else f"{value:,.0f}"
+
+    return f"{cell(float(metrics.aggregate_iqm(work)))} (worst {cell(float(work.max()))})"
+
+
 def time_table(task: str, runs: dict[str, list[Run]], thresholds: list[float], reps: int = BOOTSTRAP_REPS) -> str:
     """
     One row per algorithm and threshold: how many seeds reached it, and the training wall-clock to it across
     seeds (unreached seeds counted as +inf): IQM [95% CI], median and worst (slowest) seed; ``> B`` where
-    unreached seeds make a figure infinite, B the longest any unreached seed trained (the censoring time).
+    unreached seeds make a figure infinite, B the longest any unreached seed trained (the censoring time). Then
+    the same threshold in units of work, which do not depend on the processor: the transitions and the gradient
+    updates to it (IQM, and the worst seed's).
     """
     header = [task, "threshold", "reached", "time to it (s): IQM [95% CI]", "median", "worst seed"]
+    header += ["transitions to it: IQM (worst)", "updates to it: IQM (worst)"]
     rows = []
     for algo, seeds in sorted(runs.items()):
         for threshold in thresholds:
@@ -355,6 +413,8 @@ def time_table(task: str, runs: dict[str, list[Run]], thresholds: list[float], r
                     f"{format_time(iqm, budget)} [{format_time(low, budget)}, {format_time(high, budget)}]",
                     format_time(float(np.median(times)), budget),
                     format_time(float(times.max()), budget),
+                    work_to_threshold(seeds, threshold, "transitions"),
+                    work_to_threshold(seeds, threshold, "gradient_steps"),
                 ]
             )
     return markdown_table(header, rows)
@@ -363,12 +423,13 @@ def time_table(task: str, runs: dict[str, list[Run]], thresholds: list[float], r
 def threshold_table(task: str, runs: dict[str, list[Run]], thresholds: list[float] | None = None) -> str:
     """
     Per algorithm: the wall-clock to each threshold (per seed, their mean or how many reached it, and
-    from 3 seeds the median), the best and final evaluations and the transitions (per seed).
+    from 3 seeds the median), the best and final evaluations and the transitions (per seed), and the processors.
 
     :param thresholds: the task's ``THRESHOLDS`` by default
     """
     thresholds = THRESHOLDS.get(task, []) if thresholds is None else thresholds
     header = [task, "seeds", *(f"time to {t:g} (s)" for t in thresholds), "best return (at s)", "final return", "transitions"]
+    header.append("processor")
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for algo, seeds in sorted(runs.items()):
         cells = [LABELS.get(algo, algo), str(len(seeds))]
@@ -390,6 +451,7 @@ def threshold_table(task: str, runs: dict[str, list[Run]], thresholds: list[floa
         )
         cells.append("; ".join(format_return(run["eval_return_mean"][-1]) for run in seeds))
         cells.append("; ".join(f"{run['transitions'][-1]:,.0f}" for run in seeds))
+        cells.append(processors_cell(seeds))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -400,6 +462,7 @@ def report(
     points: list[float],
     thresholds: list[float] | None = None,
     reps: int = BOOTSTRAP_REPS,
+    transitions_points: list[float] | None = None,
 ) -> str:
     """All the tables of a task, in markdown, with the note on how the intervals were computed."""
     thresholds = THRESHOLDS.get(task, []) if thresholds is None else thresholds
@@ -408,6 +471,8 @@ def report(
         sections.append(time_table(task, runs, thresholds, reps))
     if points:
         sections.append(returns_table(task, runs, points, reps))
+    if transitions_points:
+        sections.append(returns_table(task, runs, transitions_points, reps, x="transitions"))
     sections.append(
         f"IQM: interquartile mean over seeds; 95% CI: rliable's stratified bootstrap over seeds ({reps} resamples, "
         f"seed {BOOTSTRAP_SEED}, percentile). A seed that did not reach a threshold counts as +inf; `> B`: not "
@@ -426,6 +491,9 @@ def main() -> None:
     parser.add_argument("--name", default="", help="a name for the plots of these lanes: <task>_<name>_wallclock.png")
     parser.add_argument("--at", nargs="*", type=float, default=[], help="training wall-clocks (s) for the return table")
     parser.add_argument(
+        "--at-transitions", nargs="*", type=float, default=[], help="transitions for a return table per unit of work"
+    )
+    parser.add_argument(
         "--threshold", nargs="*", type=float, default=None, help="returns for the time tables (default: the task's)"
     )
     parser.add_argument("--reps", type=int, default=BOOTSTRAP_REPS, help="bootstrap resamples for the intervals")
@@ -441,7 +509,7 @@ def main() -> None:
         if runs:
             plot_task(task_folder.name, runs, task_folder, args.name)
             plot_profile(task_folder.name, runs, task_folder, args.name, max(args.at) if args.at else None)
-            reports.append(report(task_folder.name, runs, args.at, args.threshold, args.reps))
+            reports.append(report(task_folder.name, runs, args.at, args.threshold, args.reps, args.at_transitions))
             print(reports[-1])
             print()
     if args.markdown is not None:

@@ -5,6 +5,7 @@
 #   bash benchmarks/run_learning.sh lane1      # one lane
 #   bash benchmarks/run_learning.sh fastsac    # FastSAC against FastTD3 (about 50 minutes)
 #   bash benchmarks/run_learning.sh simbav2    # SimbaV2 against the MLP, with the soak run (about 40 minutes)
+#   bash benchmarks/run_learning.sh defaults | shipped | sb3pairs | work    # the lanes named below
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -159,6 +160,66 @@ defaults_against_td3() {
     done
     python benchmarks/defaults_table.py
 }
+# The shipped entries (hyperparams/fasttd3.yml) of the tasks that have one, in the defaults lane's harness: two tasks
+# side by side, each pinned to its own core, 600 s each, for the table's "% of entry" column.
+#   bash benchmarks/run_learning.sh shipped [TASK...]
+shipped_entries() {
+    local tasks=("$@")
+    [ ${#tasks[@]} -gt 0 ] || tasks=(Hopper-v5 Walker2d-v5 HalfCheetah-v5 Ant-v5 Humanoid-v5 HumanoidStandup-v5)
+    for ((i = 0; i < ${#tasks[@]}; i += 2)); do
+        for core in 0 1; do
+            local task=${tasks[i + core]:-}
+            [ -n "$task" ] || continue
+            taskset -c $core python benchmarks/learning.py --algo fasttd3 --env "$task" --seed 0 --budget-seconds 600 \
+                --eval-every 60 --threads 1 --out "benchmarks/results/$task/fasttd3-shipped_seed0.csv" &
+        done
+        wait
+    done
+    python benchmarks/defaults_table.py
+}
+
+# FastTD3 (its shipped entry) beside SB3's TD3 (3 seeds) and SAC (1 seed) with RL Zoo's entries, 1200 s of training
+# each, the two runs of a pair side by side, each pinned to its own core; then each pair's ratio (pairs_table.py).
+# About 21 minutes a pair, 12 pairs.
+#   bash benchmarks/run_learning.sh sb3pairs [TASK...]
+sb3_pairs() {
+    local tasks=("$@")
+    [ ${#tasks[@]} -gt 0 ] || tasks=(HalfCheetah-v5 Hopper-v5 Walker2d-v5)
+    pair() {  # peer task seed
+        taskset -c 0 python benchmarks/learning.py --algo fasttd3 --env "$2" --seed "$3" --budget-seconds 1200 \
+            --eval-every 60 --threads 1 --out "benchmarks/results/$2/fasttd3-vs-$1_seed$3.csv" &
+        taskset -c 1 python benchmarks/learning.py --algo "$1" --env "$2" --seed "$3" --budget-seconds 1200 \
+            --eval-every 60 --threads 1 --out "benchmarks/results/$2/$1-vs-fasttd3_seed$3.csv" &
+        wait
+    }
+    for task in "${tasks[@]}"; do
+        for seed in 0 1 2; do pair td3 "$task" $seed; done
+        pair sac "$task" 0
+    done
+    python benchmarks/pairs_table.py
+}
+# The shipped entries per unit of work: evaluations every 10k transitions (10 deterministic episodes), HalfCheetah
+# 8 seeds to 150k transitions, Hopper and Walker2d 5 seeds and Ant and Humanoid 2 seeds to 200k, two runs side by
+# side, each pinned to its own core, as results/<task>/fasttd3-work_seed<N>.csv.
+#   bash benchmarks/run_learning.sh work
+per_unit_of_work() {
+    local runs=()
+    for seed in 0 1 2 3 4 5 6 7; do runs+=("HalfCheetah-v5 $seed 150000"); done
+    for task in Hopper-v5 Walker2d-v5; do for seed in 0 1 2 3 4; do runs+=("$task $seed 200000"); done; done
+    for task in Ant-v5 Humanoid-v5; do for seed in 0 1; do runs+=("$task $seed 200000"); done; done
+    for ((i = 0; i < ${#runs[@]}; i += 2)); do
+        for core in 0 1; do
+            [ -n "${runs[i + core]:-}" ] || continue
+            read -r task seed transitions <<< "${runs[i + core]}"
+            taskset -c $core python benchmarks/learning.py --algo fasttd3 --env "$task" --seed "$seed" \
+                --timesteps "$transitions" --budget-seconds 1000000 --eval-every-transitions 10000 --threads 1 \
+                --out "benchmarks/results/$task/fasttd3-work_seed$seed.csv" &
+        done
+        wait
+    done
+    python benchmarks/plot.py --tasks HalfCheetah-v5 Hopper-v5 Walker2d-v5 Ant-v5 Humanoid-v5 --lanes fasttd3-work \
+        --name work
+}
 
 case "${1:-all}" in
     lane1) lane1 ;;
@@ -167,6 +228,9 @@ case "${1:-all}" in
     simbav2) simbav2_against_mlp ;;
     reliability) reliability ;;
     defaults) shift; defaults_against_td3 "$@"; exit ;;
+    shipped) shift; shipped_entries "$@"; exit ;;
+    sb3pairs) shift; sb3_pairs "$@"; exit ;;
+    work) per_unit_of_work; exit ;;
     all) lane1 & lane2 & wait; fastsac_against_fasttd3; simbav2_against_mlp ;;
 esac
 # The tables and plots of benchmarks/README.md: the Learning section's, then each comparison's own

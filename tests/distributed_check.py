@@ -147,6 +147,10 @@ def without_drawing(function):
         th.set_rng_state(state)
 
 
+#: The warnings of a resume: a rank without its own saved state, envs whose state could not be restored
+RESUME_WARNINGS = ("state of its own", "could not be restored")
+
+
 def resume(algorithm, folder: Path, phase: str) -> None:
     """
     ``uninterrupted``: 240 transitions; ``first``: the same run saved by every rank at 120, then stopped (a crash);
@@ -173,7 +177,8 @@ def resume(algorithm, folder: Path, phase: str) -> None:
         digest=digest(model_state(model)),
         draws=draws,
         batch=batch,
-        warnings=[str(warning.message) for warning in caught if "state of its own" in str(warning.message)],
+        # What load() said about the rank's state and its envs' (said once, where said at all)
+        warnings=[str(w.message) for w in caught if any(m in str(w.message) for m in RESUME_WARNINGS)],
     )
 
 

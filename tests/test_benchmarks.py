@@ -65,7 +65,7 @@ def test_first_time_reaching():
 def test_threshold_table_two_seeds_mean():
     row = table_row([run([0, 2100, 3100]), run([0, 0, 2500])])
     assert row[:4] == ["FastTD3", "2", "mean 90 (60; 120)", "1/2 reached (120; not reached)"]
-    assert row[4:] == ["3100 (120); 2500 (120)", "3100; 2500", "2,000; 2,000"]
+    assert row[4:] == ["3100 (120); 2500 (120)", "3100; 2500", "2,000; 2,000", "unknown"]  # no metadata files
 
 
 def test_threshold_table_median_counts_misses_as_slowest():
@@ -161,20 +161,37 @@ def test_time_table_reports_more_than_a_quarter_unreached_as_not_reached():
     reached = [run([0, 2000]), run([0, 0, 0, 2100, 2200, 2300]), run([0, 0, 2500])]
     unreached = run([0, 100, 200, 300, 400])
     rows = table_rows(plot.time_table("Hopper-v5", {"fasttd3": [*reached, unreached]}, [2000, 3000], REPS))
-    label, threshold, count, interval, median, worst = rows[0]
+    label, threshold, count, interval, median, worst, transitions, updates = rows[0]
     assert [label, threshold, count, median, worst] == ["FastTD3", "2000", "3/4", "150", "> 240"]
     # 1 of 4 unreached (not more than a quarter): the IQM is the mean of the middle two, 120 and 180
     assert interval.startswith("150 [") and interval.endswith(", > 240]")
-    assert rows[1][1:] == ["3000", "0/4", "> 300 [> 300, > 300]", "> 300", "> 300"]  # all four unreached
+    # The same in work: 1000 transitions (and 60 updates) a minute, the unreached seed stopped at 4000 (240)
+    assert transitions == "2,500 (worst > 4,000)" and updates == "150 (worst > 240)"
+    assert rows[1][1:6] == ["3000", "0/4", "> 300 [> 300, > 300]", "> 300", "> 300"]  # all four unreached
+    assert rows[1][6:] == ["> 5,000 (worst > 5,000)", "> 300 (worst > 300)"]
     # 1 of 3 unreached (a third): the IQM is the mean of all three, so not reached; the median is 180
     rows = table_rows(plot.time_table("Hopper-v5", {"fasttd3": [reached[0], reached[1], unreached]}, [2000], REPS))
-    assert rows[0][2] == "2/3" and rows[0][4:] == ["180", "> 240"]
+    assert rows[0][2] == "2/3" and rows[0][4:6] == ["180", "> 240"]
     # Resamples without the unreached seed (30%) have IQMs of 60, 100, 140 or 180: a finite lower bound
     iqm, low = rows[0][3].split(" [")[0], rows[0][3].split(" [")[1].split(",")[0]
     assert iqm == "> 240" and 60 <= float(low) <= 100 and rows[0][3].endswith(", > 240]")
     # 1 of 5: cut from the top, the IQM is the mean of 60, 120, 180 (sorted 60, 60, 120, 180, inf)
     rows = table_rows(plot.time_table("Hopper-v5", {"fasttd3": [*reached, reached[0], unreached]}, [2000], REPS))
     assert rows[0][2] == "4/5" and rows[0][3].startswith("120 [")
+
+
+def test_returns_table_per_unit_of_work():
+    # 1000 transitions a minute; an evaluation due at a multiple lands up to 1% of it late (the vector step it ends)
+    late = run([0, 1000, 2000])
+    late["transitions"] = np.array([0.0, 1008.0, 2016.0])
+    seeds = [late, run([0, 500])]
+    table = plot.returns_table("Hopper-v5", {"fasttd3": seeds}, [1000, 2000], REPS, x="transitions")
+    assert "return at 1,000 transitions: IQM [95% CI]" in table.splitlines()[0]
+    cells = table_rows(table)[0]
+    # At 1000: both seeds (1000 and 500); at 2000: the first only, the second ended at 1,000 transitions
+    assert cells[2].startswith("750 [") and cells[3:5] == ["750", "500"]
+    assert cells[5].startswith("2000 [2000, 2000] (1 of 2 seeds: 1 ended before 2,000 transitions)")
+    assert cells[-1] == "2000; ended at 1,000 transitions"
 
 
 def test_return_at_is_the_last_evaluation_at_or_before():
@@ -222,6 +239,9 @@ def test_plot_script_writes_the_markdown_and_the_profile(tmp_path, monkeypatch):
     write_run(task, "fasttd3", 10, [0, 0, 2500])  # left out by --seeds
     write_run(task, "td3", 0, [0, 1000, 2000])
     write_run(task, "td3", 1, [0, 1000])  # trained 60 s only
+    # The processors, from the runs' metadata: one recorded with the bf16 flag, the others before it existed
+    (task / "td3_seed0.json").write_text(json.dumps({"machine": {"cpu": "Test CPU", "bf16_units": True}}))
+    (task / "td3_seed1.json").write_text(json.dumps({"machine": {"cpu": "AMD EPYC"}}))
     markdown = tmp_path / "report.md"
     arguments = ["--results", str(tmp_path), "--at", "60", "120", "--threshold", "2000", "--seeds", "0", "1", "2", "3", "4"]
     arguments += ["--name", "check", "--reps", str(REPS), "--markdown", str(markdown)]
@@ -236,8 +256,13 @@ def test_plot_script_writes_the_markdown_and_the_profile(tmp_path, monkeypatch):
     assert fasttd3[1] == "5 (0, 1, 2, 3, 4)" and fasttd3[5].startswith("300 [") and fasttd3[6:8] == ["300", "100"]
     assert returns["SB3 TD3"][5].endswith("(1 of 2 seeds: 1 ended before 120 s)")
     times = table_rows(text.split("\n\n")[2])
-    assert times[0] == ["FastTD3", "2000", "1/5", "> 120 [> 120, > 120]", "> 120", "> 120"]
+    # Seed 4 reaches 2000 at 60 s; the four others stop at 120 s (2000 transitions, 20 updates) without it
+    work = ["> 2,000 (worst > 2,000)", "> 20 (worst > 20)"]
+    assert times[0] == ["FastTD3", "2000", "1/5", "> 120 [> 120, > 120]", "> 120", "> 120", *work]
     assert times[1][:3] == ["SB3 TD3", "2000", "1/2"]
+    per_seed = {row[0]: row for row in table_rows(text.split("\n\n")[1])}
+    assert per_seed["SB3 TD3"][-1] == "Test CPU (bf16 units); AMD EPYC, AVX2 (no bf16 units)"
+    assert per_seed["FastTD3"][-1] == "unknown"
     image = matplotlib_image.imread(task / "Hopper-v5_check_profile.png")
     assert image.shape[0] > 100 and image.shape[1] > 100
     assert (task / "Hopper-v5_check_wallclock.png").exists()
@@ -279,6 +304,17 @@ def test_learning_benchmark_writes_its_csv_logs_and_model(tmp_path):
     assert "400 evaluation steps over 2 episodes" in listing.stdout  # Pendulum's episodes last 200 steps
 
 
+def test_learning_benchmark_evaluates_every_n_transitions(tmp_path):
+    # Pendulum's entry has 16 envs: a vector step adds 16 transitions, so the evaluations land at the first step,
+    # then at the first step at or past each multiple of 500, and at the end
+    out = tmp_path / "run.csv"
+    command = [sys.executable, str(BENCHMARKS / "learning.py"), "--algo", "fasttd3", "--env", "Pendulum-v1", "--seed", "0"]
+    command += ["--timesteps", "1600", "--eval-every-transitions", "500", "--eval-episodes", "1", "--set", "batch_size=64"]
+    subprocess.run([*command, "--out", str(out)], check=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    with out.open() as file:
+        assert [int(row["transitions"]) for row in csv.DictReader(file)] == [16, 512, 1008, 1504, 1600]
+
+
 def test_update_throughput_times_every_mode_interleaved():
     update_throughput = load_benchmark("update_throughput")
     config = update_throughput.Config("tiny", 3, 1, [8], [8], batch_size=16, num_atoms=11)
@@ -307,6 +343,37 @@ def test_gradient_step_flops_count_the_matmuls_of_a_train_step():
     assert model.actor.optimizer.state  # the actor step ran
     assert th.ops.mkldnn._linear_pointwise in counter.get_flop_counts()["Global"]
     assert counter.get_total_flops() == 2 * config.batch_size * update_throughput.gradient_step_flops(config)
+
+
+def test_pairs_table_compares_each_pair_within_itself(tmp_path, monkeypatch, capsys):
+    table = load_benchmark("pairs_table")
+
+    def write(task: str, lane: str, seed: int, rows: list[tuple[float, float]]) -> None:
+        (tmp_path / task).mkdir(exist_ok=True)
+        lines = ["wall_clock_s,transitions,gradient_steps,eval_return_mean,eval_return_std"]
+        lines += [f"{seconds},{100 * seconds},{10 * seconds},{value},1.0" for seconds, value in rows]
+        (tmp_path / task / f"{lane}_seed{seed}.csv").write_text("\n".join(lines) + "\n")
+        (tmp_path / task / f"{lane}_seed{seed}.json").write_text(json.dumps({"machine": {"cpu": "Test CPU"}}))
+
+    # Hopper, TD3 seed 0: 3000 against 1500 at 1200 s (2x, met); seed 1: 2000 against 1600 (1.25x, not met)
+    write("Hopper-v5", "fasttd3-vs-td3", 0, [(600.0, 1000.0), (1200.0, 3000.0), (1300.0, 9999.0)])
+    write("Hopper-v5", "td3-vs-fasttd3", 0, [(1200.5, 1500.0)])
+    write("Hopper-v5", "fasttd3-vs-td3", 1, [(1200.0, 2000.0)])
+    write("Hopper-v5", "td3-vs-fasttd3", 1, [(1200.0, 1600.0)])
+    # Walker2d, SAC seed 0: the peer below 0 has no ratio; FastTD3 above 0 meets the target
+    write("Walker2d-v5", "fasttd3-vs-sac", 0, [(1200.0, 300.0)])
+    write("Walker2d-v5", "sac-vs-fasttd3", 0, [(1200.0, -5.0)])
+    # HalfCheetah, TD3 seed 0: the peer stopped at 900 s, so the pair is not compared
+    write("HalfCheetah-v5", "fasttd3-vs-td3", 0, [(1200.0, 5000.0)])
+    write("HalfCheetah-v5", "td3-vs-fasttd3", 0, [(900.0, 1000.0)])
+    monkeypatch.setattr(sys, "argv", ["pairs_table.py", "--results", str(tmp_path)])
+    table.main()
+    printed = capsys.readouterr().out
+    assert "| Hopper-v5 | SB3 TD3 | 0 | 3000 | 120000 | 12000 | 1500 | 120050 | 12005 | 2.00 | yes |" in printed
+    assert "| Hopper-v5 | SB3 TD3 | 1 | 2000 | 120000 | 12000 | 1600 | 120000 | 12000 | 1.25 | no |" in printed
+    assert "| Walker2d-v5 | SB3 SAC | 0 | 300 |" in printed and "| -5 | 120000 | 12000 | n/a | yes |" in printed
+    assert "| HalfCheetah-v5 | SB3 TD3 | 0 | not run to 1200 s |" in printed
+    assert "reaches 1.5x its peer in 2 of 3 pairs; processor: Test CPU" in printed
 
 
 def test_soak_summary_against_hand_worked_figures():
@@ -349,11 +416,15 @@ def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_
     write("InvertedPendulum-v5", "td3-paired", [(600.0, 1000.0)])
     write("Hopper-v5", "fasttd3-defaults", [(600.0, 900.0)])
     write("Hopper-v5", "td3-paired", [(600.0, 1800.0)])
+    # The shipped entries: HalfCheetah's at 3500 (3000 is 86% of it), Hopper's at 1200 (900 is 75%)
+    write("HalfCheetah-v5", "fasttd3-shipped", [(300.0, 2000.0), (600.0, 3500.0)])
+    write("Hopper-v5", "fasttd3-shipped", [(600.0, 1200.0)])
     monkeypatch.setattr(sys, "argv", ["defaults_table.py", "--at", "600"])
     table.main()
     printed = capsys.readouterr().out
-    assert "| HalfCheetah-v5 | 3000 | 59000 | 5900 | 1500 | 60050 | 6005 | 2.00 | beats |" in printed
-    assert "| InvertedPendulum-v5 | 1000 |" in printed and "tie (both solve)" in printed
-    assert "| Hopper-v5 | 900 |" in printed and "0.50 | loses |" in printed
+    assert "| HalfCheetah-v5 | 3000 | 59000 | 5900 | 1500 | 60050 | 6005 | 2.00 | beats | 3500 | 86% |" in printed
+    assert "| InvertedPendulum-v5 | 1000 |" in printed and "tie (both solve) | |" in printed
+    assert "| Hopper-v5 | 900 |" in printed and "0.50 | loses | 1200 | 75% |" in printed
     assert "| Walker2d-v5 | not run |" in printed
     assert "beats SB3 TD3 on 1 of 3 tasks run; processor: Test CPU" in printed
+    assert "80% of its shipped entry's return on 1 of the 2 tasks whose entry has run" in printed

@@ -340,20 +340,22 @@ def rank_file(path: str | pathlib.Path, suffix: str, rank: int, rank_suffix: str
     return final.with_name(f"{final.stem}.rank{rank}.{rank_suffix}")
 
 
-def restore_rank_state(model: Any, path: Any) -> None:
+def restore_rank_state(model: Any, path: Any) -> bool:
     """
     On a rank other than 0 of a distributed run, put the rank's own state, saved beside the model by ``save`` on that
     rank, in place of rank 0's (from the model's file): its random generators' states, its envs' snapshot and last
     observations, its per-env state (``_per_rank_attributes``). Without that file (a save called on rank 0 alone,
     or a model saved by a single process), the rank draws new random streams of its own, its per-env exploration
     state is drawn anew, its envs start new episodes, and a warning says so.
+
+    :return: Whether the rank found its own state
     """
     sidecar = rank_file(path, "zip", model._ranks.rank, "pt") if isinstance(path, (str, pathlib.Path)) else None
     if sidecar is not None and sidecar.exists():
         state = th.load(sidecar, map_location=model.device, weights_only=False)
         for name, value in state.items():
             setattr(model, name, value)
-        return
+        return True
     warnings.warn(
         f"Rank {model._ranks.rank} found no state of its own beside {path} (saved by rank 0 alone, or by a single "
         "process): it draws new random streams, new per-env exploration state and new episodes, where the other "
@@ -362,6 +364,7 @@ def restore_rank_state(model: Any, path: Any) -> None:
     model.set_random_seed((model.seed or 0) + model.num_timesteps)
     model._setup_exploration()
     model._rng_states = model._env_snapshot = model._last_obs = None
+    return False
 
 
 SelfCheckpointing = TypeVar("SelfCheckpointing", bound="Checkpointing")
@@ -458,9 +461,9 @@ class Checkpointing:
         check_checkpoint(path, cls.__name__, *spaces_of)
         custom_objects = {**earlier_layout(path), **(custom_objects or {})}
         model = super().load(path, wrapped_env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        if not model._ranks.is_main:
-            restore_rank_state(model, path)
-        restore_resume_state(model, force_reset)
+        # A rank that found no state of its own has said that its envs start new episodes: no second warning
+        reseeded = not model._ranks.is_main and not restore_rank_state(model, path)
+        restore_resume_state(model, force_reset or reseeded)
         if "v_min" in kwargs or "v_max" in kwargs:
             apply_support_arguments(model)
         return model
