@@ -1,6 +1,7 @@
 """Soak run: train for a long wall-clock budget and watch memory and speed over time.
 
-Every ``--interval`` seconds of training it records the process's resident memory (RSS), the bytes
+Every ``--interval`` seconds of training it records the process's resident memory (RSS, and its part not
+backed by files: the shared libraries' pages count in the RSS as they are first touched), the bytes
 malloc has handed out and not had back (glibc's ``mallinfo2``: a leak shows here before fragmentation
 blurs it in the RSS), the device memory (CUDA: allocated and reserved by torch), whether the replay
 buffer is full, the transitions and gradient steps so far, and the rate of both over the last interval;
@@ -36,7 +37,7 @@ from common import load_hyperparams, machine_info, to_constructor_kwargs, write_
 from sb3_fasttd3.common.utils import malloc_in_use
 from sb3_fasttd3.zoo import algorithm_classes, backend_task, make_backend_env
 
-COLUMNS = ["seconds", "transitions", "gradient_steps", "buffer_full", "rss_mb", "malloc_in_use_mb",
+COLUMNS = ["seconds", "transitions", "gradient_steps", "buffer_full", "rss_mb", "rss_anon_mb", "malloc_in_use_mb",
            "cuda_allocated_mb", "cuda_reserved_mb", "transitions_per_s", "gradient_steps_per_s"]  # fmt: skip
 
 
@@ -58,12 +59,15 @@ class SoakRecorder(BaseCallback):
         last_seconds, last_transitions, last_updates = self.last
         elapsed = max(seconds - last_seconds, 1e-9)
         cuda = th.cuda.is_available() and self.model.device.type == "cuda"
+        memory = self.process.memory_info()
         row = {
             "seconds": round(seconds, 1),
             "transitions": self.model.num_timesteps,
             "gradient_steps": self.model._n_updates,
             "buffer_full": int(self.model.replay_buffer.full),
-            "rss_mb": round(self.process.memory_info().rss / 2**20, 1),
+            "rss_mb": round(memory.rss / 2**20, 1),
+            # Resident memory not backed by files (the shared libraries' code pages fault in as new paths first run)
+            "rss_anon_mb": round((memory.rss - getattr(memory, "shared", 0)) / 2**20, 1),
             "malloc_in_use_mb": round((malloc_in_use() or 0) / 2**20, 1),
             "cuda_allocated_mb": round(th.cuda.memory_allocated() / 2**20, 1) if cuda else 0.0,
             "cuda_reserved_mb": round(th.cuda.memory_reserved() / 2**20, 1) if cuda else 0.0,
@@ -112,6 +116,7 @@ def summarize(rows: list[dict], warmup: float) -> dict:
     return {
         **summary,
         "rss_slope_mb_per_hour": fitted_slope_per_hour(judged, "rss_mb"),
+        "rss_anon_slope_mb_per_hour": fitted_slope_per_hour(judged, "rss_anon_mb") if "rss_anon_mb" in judged[0] else None,
         "malloc_in_use_slope_mb_per_hour": fitted_slope_per_hour(judged, "malloc_in_use_mb"),
         "rss_mb_first_fifth": mean(first, "rss_mb"),
         "rss_mb_last_fifth": mean(last, "rss_mb"),
@@ -142,7 +147,10 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     memory.set_ylabel("MiB")
     memory.legend()
     memory.set_title(title)
-    speed.plot(minutes, [row["transitions_per_s"] for row in rows])
+    rates = [row["transitions_per_s"] for row in rows]
+    speed.plot(minutes, rates)
+    # The random warm-up runs at env speed: the scale is the training's
+    speed.set_ylim(0, 1.5 * float(np.median(rates)))
     speed.set_ylabel("transitions/s (per interval)")
     speed.set_xlabel("training wall-clock (min)")
     figure.tight_layout()

@@ -381,8 +381,8 @@ def test_soak_summary_against_hand_worked_figures():
     # 12 records a minute apart: the buffer full from record 3 (180 s) on; RSS 100 MB, then 10 MB more per record from
     # record 4 on (600 MB/h); malloc in use flat at 50 MB; speed 200/s, then 180/s from record 8 on
     rows = [
-        {"seconds": 60.0 * i, "buffer_full": int(i >= 3), "rss_mb": 100.0 + 10 * max(i - 3, 0), "malloc_in_use_mb": 50.0,
-         "cuda_reserved_mb": 0.0, "transitions_per_s": 200.0 if i < 8 else 180.0}
+        {"seconds": 60.0 * i, "buffer_full": int(i >= 3), "rss_mb": 100.0 + 10 * max(i - 3, 0), "rss_anon_mb": 80.0,
+         "malloc_in_use_mb": 50.0, "cuda_reserved_mb": 0.0, "transitions_per_s": 200.0 if i < 8 else 180.0}
         for i in range(12)
     ]  # fmt: skip
     summary = soak.summarize(rows, warmup=0.2)
@@ -393,6 +393,7 @@ def test_soak_summary_against_hand_worked_figures():
     # Least squares over records 3-11 (RSS 100, 110, ..., 180, exactly linear from record 3 on): 10 MB a minute
     assert summary["rss_slope_mb_per_hour"] == pytest.approx(600.0)
     assert summary["malloc_in_use_slope_mb_per_hour"] == pytest.approx(0.0, abs=1e-9)
+    assert summary["rss_anon_slope_mb_per_hour"] == pytest.approx(0.0, abs=1e-9)
     assert summary["speed_last_vs_first_fifth"] == pytest.approx(180.0 / 200.0)
     # A buffer that never fills leaves nothing to judge, and says so
     unfilled = soak.summarize([{**row, "buffer_full": 0} for row in rows], warmup=0.2)
