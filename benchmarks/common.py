@@ -9,10 +9,11 @@ from typing import Any
 import numpy as np
 import torch as th
 import yaml
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise
 
 import sb3_fasttd3
-from sb3_fasttd3.zoo import ALGORITHMS
+from sb3_fasttd3.zoo import ALGORITHMS, backend_task, make_backend_env
 from sb3_fasttd3.zoo import hyperparams_file as shipped_hyperparams_file
 
 
@@ -104,3 +105,16 @@ def to_constructor_kwargs(hyperparams: dict[str, Any], action_dim: int) -> dict[
     if unsupported:
         raise ValueError(f"Zoo keys not supported by this benchmark: {sorted(unsupported)}")
     return kwargs
+
+
+def make_env(
+    env_id: str, n_envs: int, seed: int, threads: int, vec_env_cls: Any = None, vec_env_kwargs: dict | None = None
+) -> Any:
+    """
+    A benchmark's env: ``envpool/<task>`` or ``playground/<task>`` as one batched env (EnvPool's workers limited to
+    the torch threads; ``vec_env_cls`` does not apply), any other id through SB3's ``make_vec_env``.
+    """
+    if backend_task(env_id) is not None:
+        env_kwargs = {"num_threads": threads} if env_id.startswith("envpool/") else {}
+        return make_backend_env(env_id, n_envs, seed, env_kwargs)
+    return make_vec_env(env_id, n_envs=n_envs, seed=seed, vec_env_cls=vec_env_cls, vec_env_kwargs=vec_env_kwargs)

@@ -30,17 +30,16 @@ import yaml
 from sb3_contrib import TQC, CrossQ
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import load_hyperparams, machine_info, to_constructor_kwargs, write_csv
+from common import load_hyperparams, machine_info, make_env, to_constructor_kwargs, write_csv
 
 from sb3_fasttd3.common.distributed import is_main_process, launched_ranks
 from sb3_fasttd3.presets import CPU, CPU_N_ENVS
-from sb3_fasttd3.zoo import algorithm_classes, backend_task, make_backend_env
+from sb3_fasttd3.zoo import algorithm_classes
 
 ALGOS = {**algorithm_classes(), "td3": TD3, "sac": SAC, "tqc": TQC, "crossq": CrossQ}
 COLUMNS = ["wall_clock_s", "transitions", "gradient_steps", "eval_return_mean", "eval_return_std"]
@@ -185,16 +184,10 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
 
     n_eval_envs = min(args.eval_episodes, 10)
-    if backend_task(args.env) is not None:
-        # envpool/<task> or playground/<task>: one batched env (EnvPool workers limited to the torch threads)
-        env_kwargs = {"num_threads": args.threads} if args.env.startswith("envpool/") else {}
-        env = make_backend_env(args.env, n_envs, args.seed, env_kwargs)
-        eval_env = make_backend_env(args.env, n_eval_envs, args.seed + 10_000, env_kwargs)
-    else:
-        vec_env_kwargs = {"start_method": "fork"} if args.vec_env == "subproc" else None
-        vec_env_cls = SubprocVecEnv if args.vec_env == "subproc" else DummyVecEnv
-        env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed, vec_env_cls=vec_env_cls, vec_env_kwargs=vec_env_kwargs)
-        eval_env = make_vec_env(args.env, n_envs=n_eval_envs, seed=args.seed + 10_000)
+    vec_env_kwargs = {"start_method": "fork"} if args.vec_env == "subproc" else None
+    vec_env_cls = SubprocVecEnv if args.vec_env == "subproc" else DummyVecEnv
+    env = make_env(args.env, n_envs, args.seed, args.threads, vec_env_cls, vec_env_kwargs)
+    eval_env = make_env(args.env, n_eval_envs, args.seed + 10_000, args.threads)
     kwargs = to_constructor_kwargs(hyperparams, env.action_space.shape[0])
     model = ALGOS[args.algo](hyperparams.get("policy", "MlpPolicy"), env, seed=args.seed, verbose=0, **kwargs)
 

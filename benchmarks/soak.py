@@ -15,7 +15,7 @@ half of the run, or nothing after the fill is judged.
 
     python benchmarks/soak.py --algo fastsac --env HalfCheetah-v5 --minutes 90 --buffer-size 131072 --threads 1
     python benchmarks/soak.py --algo fasttd3 --env envpool/T1JoystickFlatTerrain-v1 --minutes 90 \
-        --buffer-size 131072 --threads 1
+        --buffer-size 65536 --threads 1
 """
 
 import argparse
@@ -29,13 +29,12 @@ import numpy as np
 import psutil
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.env_util import make_vec_env
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import load_hyperparams, machine_info, to_constructor_kwargs, write_csv
+from common import load_hyperparams, machine_info, make_env, to_constructor_kwargs, write_csv
 
 from sb3_fasttd3.common.utils import malloc_in_use
-from sb3_fasttd3.zoo import algorithm_classes, backend_task, make_backend_env
+from sb3_fasttd3.zoo import algorithm_classes
 
 COLUMNS = ["seconds", "transitions", "gradient_steps", "buffer_full", "rss_mb", "rss_anon_mb", "malloc_in_use_mb",
            "cuda_allocated_mb", "cuda_reserved_mb", "transitions_per_s", "gradient_steps_per_s"]  # fmt: skip
@@ -176,12 +175,7 @@ def main() -> None:
     if args.buffer_size is not None:
         hyperparams["buffer_size"] = args.buffer_size
     n_envs = int(hyperparams.get("n_envs", 1))
-    if backend_task(args.env) is not None:
-        # envpool/<task> or playground/<task>: one batched env (EnvPool workers limited to the torch threads)
-        env_kwargs = {"num_threads": args.threads} if args.env.startswith("envpool/") else {}
-        env = make_backend_env(args.env, n_envs, args.seed, env_kwargs)
-    else:
-        env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed)
+    env = make_env(args.env, n_envs, args.seed, args.threads)
     kwargs = to_constructor_kwargs(hyperparams, env.action_space.shape[0])
     model = algorithm_classes()[args.algo](hyperparams.get("policy", "MlpPolicy"), env, seed=args.seed, **kwargs)
     args.out.mkdir(parents=True, exist_ok=True)
