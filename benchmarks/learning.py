@@ -32,7 +32,7 @@ from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecEnvWrapper
 
 sys.path.insert(0, str(Path(__file__).parent))
 from common import load_hyperparams, machine_info, make_env, to_constructor_kwargs, write_csv
@@ -122,6 +122,21 @@ class WallClockEvaluation(BaseCallback):
             self._evaluate()
 
 
+class ScaledRewards(VecEnvWrapper):
+    """The training env's rewards times ``scale`` (the evaluations stay on the unscaled task): a task in another unit."""
+
+    def __init__(self, venv: VecEnv, scale: float):
+        super().__init__(venv)
+        self.scale = scale
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        observations, rewards, dones, infos = self.venv.step_wait()
+        return observations, rewards * self.scale, dones, infos
+
+
 def parse_overrides(pairs: list[str]) -> dict:
     """``key=value`` pairs, values parsed as YAML (``batch_size=1024``, ``policy_kwargs="dict(...)"``)."""
     overrides = {}
@@ -157,6 +172,9 @@ def main() -> None:
         default=None,
         help="FastTD3/FastSAC: no entry, the algorithm's defaults with sb3_fasttd3.presets' settings (nothing per task)",
     )
+    parser.add_argument(
+        "--reward-scale", type=float, default=None, help="multiply the training rewards by this (evaluated unscaled)"
+    )
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override hyperparameters")
     parser.add_argument(
         "--log-dir",
@@ -187,6 +205,8 @@ def main() -> None:
     vec_env_kwargs = {"start_method": "fork"} if args.vec_env == "subproc" else None
     vec_env_cls = SubprocVecEnv if args.vec_env == "subproc" else DummyVecEnv
     env = make_env(args.env, n_envs, args.seed, args.threads, vec_env_cls, vec_env_kwargs)
+    if args.reward_scale is not None:
+        env = ScaledRewards(env, args.reward_scale)
     eval_env = make_env(args.env, n_eval_envs, args.seed + 10_000, args.threads)
     kwargs = to_constructor_kwargs(hyperparams, env.action_space.shape[0])
     model = ALGOS[args.algo](hyperparams.get("policy", "MlpPolicy"), env, seed=args.seed, verbose=0, **kwargs)
@@ -202,6 +222,7 @@ def main() -> None:
         "n_envs": n_envs,
         "ranks": launched_ranks(),
         "vec_env": args.vec_env,
+        "reward_scale": args.reward_scale,
         "budget_seconds": args.budget_seconds,
         "timesteps_budget": timesteps,
         "machine": machine_info(),

@@ -75,6 +75,8 @@ LABELS = {
     "fasttd3-tpn02": "FastTD3, target policy noise 0.2 (fp32 machine)",
     "fasttd3-defaults": "FastTD3, no entry (the CPU preset, fitted support)",
     "fasttd3-shipped": "FastTD3, its entry (the defaults lane's harness)",
+    "fasttd3-defaults-reward100": "FastTD3, no entry, training rewards x100",
+    "fasttd3-defaults-reward0.01": "FastTD3, no entry, training rewards x0.01",
     "fasttd3-work": "FastTD3, its entry, evaluated every 10k transitions",
     "fasttd3-vs-td3": "FastTD3, beside SB3 TD3 (same load)",
     "fasttd3-vs-sac": "FastTD3, beside SB3 SAC (same load)",
@@ -430,21 +432,28 @@ def time_table(task: str, runs: dict[str, list[Run]], thresholds: list[float], r
 
 def threshold_table(task: str, runs: dict[str, list[Run]], thresholds: list[float] | None = None) -> str:
     """
-    Per algorithm: the wall-clock to each threshold (per seed, their mean or how many reached it, and
-    from 3 seeds the median), the best and final evaluations and the transitions (per seed), and the processors.
+    Per algorithm: the wall-clock to each threshold (per seed with the transitions and gradient updates behind
+    it, their mean or how many reached it, and from 3 seeds the median), the best and final evaluations, the
+    transitions and gradient updates (per seed), and the processors.
 
     :param thresholds: the task's ``THRESHOLDS`` by default
     """
     thresholds = THRESHOLDS.get(task, []) if thresholds is None else thresholds
-    header = [task, "seeds", *(f"time to {t:g} (s)" for t in thresholds), "best return (at s)", "final return", "transitions"]
-    header.append("processor")
+    header = [task, "seeds", *(f"time to {t:g}: s (transitions t / updates u)" for t in thresholds)]
+    header += ["best return (at s)", "final return", "transitions", "gradient updates", "processor"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for algo, seeds in sorted(runs.items()):
         cells = [LABELS.get(algo, algo), str(len(seeds))]
         for threshold in thresholds:
             times = [first_time_reaching(run, threshold) for run in seeds]
             reached = [t for t in times if t is not None]
-            per_seed = "; ".join("not reached" if t is None else f"{t:.0f}" for t in times)
+            per_seed = "; ".join(
+                "not reached"
+                if t is None
+                else f"{t:.0f} ({first_time_reaching(run, threshold, 'transitions'):,.0f} t / "
+                f"{first_time_reaching(run, threshold, 'gradient_steps'):,.0f} u)"
+                for run, t in zip(seeds, times)
+            )
             summary = f"mean {np.mean(reached):.0f}" if len(reached) == len(times) else f"{len(reached)}/{len(times)} reached"
             if len(times) >= 3:
                 # A seed that never reached the threshold counts as the slowest
@@ -459,6 +468,7 @@ def threshold_table(task: str, runs: dict[str, list[Run]], thresholds: list[floa
         )
         cells.append("; ".join(format_return(run["eval_return_mean"][-1]) for run in seeds))
         cells.append("; ".join(f"{run['transitions'][-1]:,.0f}" for run in seeds))
+        cells.append("; ".join(f"{run['gradient_steps'][-1]:,.0f}" for run in seeds))
         cells.append(processors_cell(seeds))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

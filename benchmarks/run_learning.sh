@@ -5,7 +5,7 @@
 #   bash benchmarks/run_learning.sh lane1      # one lane
 #   bash benchmarks/run_learning.sh fastsac    # FastSAC against FastTD3 (about 50 minutes)
 #   bash benchmarks/run_learning.sh simbav2    # SimbaV2 against the MLP, with the soak run (about 40 minutes)
-#   bash benchmarks/run_learning.sh defaults | shipped | sb3pairs | work    # the lanes named below
+#   bash benchmarks/run_learning.sh defaults | shipped | rewardscale | sb3pairs | work    # the lanes named below
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -177,6 +177,22 @@ shipped_entries() {
     done
     python benchmarks/defaults_table.py
 }
+# FastTD3's defaults (as in the defaults lane) on a task whose training rewards are multiplied by 100 and by 0.01,
+# side by side, each pinned to its own core, 300 s each (the unscaled task's defaults run solved by 180 s); the
+# evaluations are on the unscaled task, to compare with the defaults lane's run: fasttd3-defaults-reward<scale>.
+#   bash benchmarks/run_learning.sh rewardscale [TASK]
+reward_scales() {
+    local task=${1:-InvertedDoublePendulum-v5} core=0
+    for scale in 100 0.01; do
+        taskset -c $core python benchmarks/learning.py --algo fasttd3 --preset cpu --env "$task" --seed 0 \
+            --budget-seconds 300 --eval-every 60 --threads 1 --reward-scale $scale \
+            --out "benchmarks/results/$task/fasttd3-defaults-reward${scale}_seed0.csv" &
+        core=1
+    done
+    wait
+    python benchmarks/plot.py --tasks "$task" --lanes fasttd3-defaults fasttd3-defaults-reward100 fasttd3-defaults-reward0.01 \
+        --name rewardscale --at 180 300
+}
 
 # FastTD3 (its shipped entry) beside SB3's TD3 (3 seeds) and SAC (1 seed) with RL Zoo's entries, 1200 s of training
 # each, the two runs of a pair side by side, each pinned to its own core; then each pair's ratio (pairs_table.py).
@@ -229,6 +245,7 @@ case "${1:-all}" in
     reliability) reliability ;;
     defaults) shift; defaults_against_td3 "$@"; exit ;;
     shipped) shift; shipped_entries "$@"; exit ;;
+    rewardscale) shift; reward_scales "$@"; exit ;;
     sb3pairs) shift; sb3_pairs "$@"; exit ;;
     work) per_unit_of_work; exit ;;
     all) lane1 & lane2 & wait; fastsac_against_fasttd3; simbav2_against_mlp ;;

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.env_util import make_vec_env
 from torch.utils import flop_counter
 
 from sb3_fasttd3 import FastTD3
@@ -62,21 +63,25 @@ def test_first_time_reaching():
     assert plot.first_time_reaching(returns, 4000) is None
 
 
+# A seed's time to a threshold, with the transitions (t) and gradient updates (u) behind it
+AT60, AT120, AT180 = "60 (1,000 t / 60 u)", "120 (2,000 t / 120 u)", "180 (3,000 t / 180 u)"
+
+
 def test_threshold_table_two_seeds_mean():
     row = table_row([run([0, 2100, 3100]), run([0, 0, 2500])])
-    assert row[:4] == ["FastTD3", "2", "mean 90 (60; 120)", "1/2 reached (120; not reached)"]
-    assert row[4:] == ["3100 (120); 2500 (120)", "3100; 2500", "2,000; 2,000", "unknown"]  # no metadata files
+    assert row[:4] == ["FastTD3", "2", f"mean 90 ({AT60}; {AT120})", f"1/2 reached ({AT120}; not reached)"]
+    assert row[4:] == ["3100 (120); 2500 (120)", "3100; 2500", "2,000; 2,000", "120; 120", "unknown"]  # no metadata files
 
 
 def test_threshold_table_median_counts_misses_as_slowest():
     # Times to 2000: 60, not reached, 180, 120, not reached: sorted 60, 120, 180, inf, inf
     seeds = [run([0, 2000]), run([0, 100]), run([0, 0, 0, 2001]), run([0, 0, 2500]), run([0, 1999])]
     row = table_row(seeds)
-    assert row[2] == "3/5 reached, median 180 (60; not reached; 180; 120; not reached)"
+    assert row[2] == f"3/5 reached, median 180 ({AT60}; not reached; {AT180}; {AT120}; not reached)"
     assert row[3] == "0/5 reached, median not reached (not reached; not reached; not reached; not reached; not reached)"
     # With four seeds the median is the mean of the middle two; one of them a miss makes it a miss
-    assert table_row(seeds[:4])[2] == "3/4 reached, median 150 (60; not reached; 180; 120)"
-    assert table_row(seeds[1:])[2] == "2/4 reached, median not reached (not reached; 180; 120; not reached)"
+    assert table_row(seeds[:4])[2] == f"3/4 reached, median 150 ({AT60}; not reached; {AT180}; {AT120})"
+    assert table_row(seeds[1:])[2] == f"2/4 reached, median not reached (not reached; {AT180}; {AT120}; not reached)"
 
 
 REPS = 400  # bootstrap resamples in these tests: each costs about half a millisecond (scipy's trim_mean)
@@ -313,6 +318,22 @@ def test_learning_benchmark_evaluates_every_n_transitions(tmp_path):
     subprocess.run([*command, "--out", str(out)], check=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
     with out.open() as file:
         assert [int(row["transitions"]) for row in csv.DictReader(file)] == [16, 512, 1008, 1504, 1600]
+
+
+def test_learning_benchmark_scales_the_training_rewards_only():
+    # --reward-scale: the same actions on the same seeds give the rewards times the scale, observations unchanged
+    learning = load_benchmark("learning")
+    plain, scaled = (make_vec_env("Pendulum-v1", n_envs=2, seed=5) for _ in range(2))
+    scaled = learning.ScaledRewards(scaled, 0.01)
+    np.testing.assert_array_equal(plain.reset(), scaled.reset())
+    actions = np.random.default_rng(0).uniform(-2, 2, size=(50, 2, 1)).astype(np.float32)
+    for action in actions:
+        observations, rewards, dones, _ = plain.step(action)
+        scaled_observations, scaled_rewards, scaled_dones, _ = scaled.step(action)
+        np.testing.assert_array_equal(observations, scaled_observations)
+        np.testing.assert_array_equal(dones, scaled_dones)
+        np.testing.assert_array_equal(scaled_rewards, rewards * 0.01)
+        assert rewards.min() < -0.1  # Pendulum's rewards are not all near 0, so the scaling shows
 
 
 def test_update_throughput_times_every_mode_interleaved():
