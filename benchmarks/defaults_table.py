@@ -40,6 +40,16 @@ def last_row_within(path: Path, seconds: float) -> dict[str, float] | None:
     return rows[-1] if rows else None
 
 
+def format_return(value: float) -> str:
+    """Returns near 0 (Reacher's, Pusher's) keep two decimals, so that two runs do not print the same."""
+    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.2f}"
+
+
+def format_ratio(ours: float, theirs: float) -> str:
+    """Ours over theirs; a ratio says nothing where their return is not positive (the verdict still compares)."""
+    return f"{ours / theirs:.2f}" if theirs > 0 else "n/a"
+
+
 def verdict(task: str, ours: float, theirs: float) -> str:
     ceiling = CEILINGS.get(task)
     if ceiling is not None and ours >= ceiling and theirs >= ceiling:
@@ -69,18 +79,17 @@ def main() -> None:
         compared += 1
         outcome = verdict(task, ours["eval_return_mean"], theirs["eval_return_mean"])
         beaten += outcome == "beats"
-        ratio = ours["eval_return_mean"] / theirs["eval_return_mean"] if theirs["eval_return_mean"] > 0 else float("nan")
         entry = last_row_within(RESULTS / task / "fasttd3-shipped_seed0.csv", args.at)
         entry_cells = "| |"
         if entry is not None:
             share = ours["eval_return_mean"] / entry["eval_return_mean"] if entry["eval_return_mean"] > 0 else float("nan")
             entries_compared += 1
             entries_reached += share >= ENTRY_SHARE_TARGET
-            entry_cells = f"| {entry['eval_return_mean']:.0f} | {100 * share:.0f}% |"
+            entry_cells = f"| {format_return(entry['eval_return_mean'])} | {100 * share:.0f}% |"
         print(
-            f"| {task} | {ours['eval_return_mean']:.0f} | {ours['transitions']:.0f} | {ours['gradient_steps']:.0f} "
-            f"| {theirs['eval_return_mean']:.0f} | {theirs['transitions']:.0f} | {theirs['gradient_steps']:.0f} "
-            f"| {ratio:.2f} | {outcome} {entry_cells}"
+            f"| {task} | {format_return(ours['eval_return_mean'])} | {ours['transitions']:.0f} | {ours['gradient_steps']:.0f} "
+            f"| {format_return(theirs['eval_return_mean'])} | {theirs['transitions']:.0f} | {theirs['gradient_steps']:.0f} "
+            f"| {format_ratio(ours['eval_return_mean'], theirs['eval_return_mean'])} | {outcome} {entry_cells}"
         )
     print(f"\nFastTD3 with its defaults beats SB3 TD3 on {beaten} of {compared} tasks run; processor: {', '.join(processors)}")
     if entries_compared:

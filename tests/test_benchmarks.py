@@ -441,12 +441,16 @@ def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_
     # The shipped entries: HalfCheetah's at 3500 (3000 is 86% of it), Hopper's at 1200 (900 is 75%)
     write("HalfCheetah-v5", "fasttd3-shipped", [(300.0, 2000.0), (600.0, 3500.0)])
     write("Hopper-v5", "fasttd3-shipped", [(600.0, 1200.0)])
+    # Negative returns near 0: two decimals, no ratio, and the higher return still beats
+    write("Reacher-v5", "fasttd3-defaults", [(600.0, -4.513)])
+    write("Reacher-v5", "td3-paired", [(600.0, -5.2)])
     monkeypatch.setattr(sys, "argv", ["defaults_table.py", "--at", "600"])
     table.main()
     printed = capsys.readouterr().out
     assert "| HalfCheetah-v5 | 3000 | 59000 | 5900 | 1500 | 60050 | 6005 | 2.00 | beats | 3500 | 86% |" in printed
     assert "| InvertedPendulum-v5 | 1000 |" in printed and "tie (both solve) | |" in printed
     assert "| Hopper-v5 | 900 |" in printed and "0.50 | loses | 1200 | 75% |" in printed
+    assert "| Reacher-v5 | -4.51 | 60000 | 6000 | -5.20 | 60000 | 6000 | n/a | beats | |" in printed
     assert "| Walker2d-v5 | not run |" in printed
-    assert "beats SB3 TD3 on 1 of 3 tasks run; processor: Test CPU" in printed
+    assert "beats SB3 TD3 on 2 of 4 tasks run; processor: Test CPU" in printed
     assert "80% of its shipped entry's return on 1 of the 2 tasks whose entry has run" in printed
