@@ -179,3 +179,20 @@ def test_a_partial_torchrun_environment_is_refused_with_what_is_missing(monkeypa
     with pytest.raises(ValueError, match="MASTER_ADDR, MASTER_PORT are not set: launch with torchrun"):
         FastTD3("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=2), **DISTRIBUTED)
     assert not th.distributed.is_initialized()
+
+
+def test_the_group_this_package_initialised_is_destroyed_before_the_interpreter_shuts_down():
+    # Left to the interpreter's shutdown, a gloo group's threads can abort the process (exit code -6)
+    script = (
+        "import atexit, torch as th, torch.distributed as dist\n"
+        "from sb3_fasttd3.common.distributed import init_process_group_from_torchrun\n"
+        # Registered first, so it runs after this package's handler
+        "atexit.register(lambda: print('initialised at exit:', dist.is_initialized(), flush=True))\n"
+        "init_process_group_from_torchrun(th.device('cpu'))\n"
+        "print('initialised:', dist.is_initialized(), flush=True)\n"
+    )
+    env = {**os.environ, "RANK": "0", "WORLD_SIZE": "1", "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(free_port()),
+           "PYTHONPATH": str(REPOSITORY)}  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.splitlines() == ["initialised: True", "initialised at exit: False"]

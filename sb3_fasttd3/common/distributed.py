@@ -9,6 +9,7 @@ Launched with ``torchrun``: the algorithms initialise the process group from its
 (NCCL on GPUs, gloo on CPUs), or use one the script initialised itself.
 """
 
+import atexit
 import datetime
 import os
 from collections import deque
@@ -86,6 +87,15 @@ def init_process_group_from_torchrun(device: th.device, timeout_s: float | None 
     timeout_s = float(os.environ.get(TIMEOUT_VARIABLE, DEFAULT_TIMEOUT_S)) if timeout_s is None else timeout_s
     backend = "nccl" if device.type == "cuda" else "gloo"
     dist.init_process_group(backend, timeout=datetime.timedelta(seconds=timeout_s))
+    # A group left to the interpreter's shutdown can abort the process (gloo's worker threads outlive Python:
+    # "terminate called without an active exception", exit code -6): destroy it while Python is still alive
+    atexit.register(destroy_own_process_group)
+
+
+def destroy_own_process_group() -> None:
+    """Destroy the default process group, if still initialised (at exit, for the group this package created)."""
+    if dist.is_initialized():
+        dist.destroy_process_group()
 
 
 class SingleProcess:
