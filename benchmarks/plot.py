@@ -74,6 +74,7 @@ LABELS = {
     "fasttd3-ls10k-tpn02": "FastTD3, learning_starts=10000, target policy noise 0.2 (fp32 machine)",
     "fasttd3-tpn02": "FastTD3, target policy noise 0.2 (fp32 machine)",
     "fasttd3-defaults": "FastTD3, no entry (the CPU preset, fitted support)",
+    "fasttd3-defaults-ls10k": "FastTD3, no entry, learning_starts=10000 (the preset's screening)",
     "fasttd3-shipped": "FastTD3, its entry (the defaults lane's harness)",
     "fasttd3-defaults-reward100": "FastTD3, no entry, training rewards x100",
     "fasttd3-defaults-reward0.01": "FastTD3, no entry, training rewards x0.01",

@@ -146,16 +146,16 @@ MUJOCO_V5=(InvertedPendulum-v5 InvertedDoublePendulum-v5 Reacher-v5 Pusher-v5 Sw
 
 # FastTD3 with its defaults (sb3_fasttd3.presets.CPU and 32 envs: no entry, no v_min/v_max, nothing per task) beside
 # SB3's TD3 (RL Zoo's entry for the task, its -v4 one, or TD3's defaults with the zoo's MuJoCo noise), 600 s of
-# training each, side by side, each pinned to its own core. Tasks: the arguments, or all eleven.
-#   bash benchmarks/run_learning.sh defaults [TASK...]
+# training each, side by side, each pinned to its own core. Tasks: the arguments, or all eleven; seed: $SEED, or 0.
+#   [SEED=1] bash benchmarks/run_learning.sh defaults [TASK...]
 defaults_against_td3() {
-    local tasks=("$@")
+    local tasks=("$@") seed=${SEED:-0}
     [ ${#tasks[@]} -gt 0 ] || tasks=("${MUJOCO_V5[@]}")
     for task in "${tasks[@]}"; do
-        taskset -c 0 python benchmarks/learning.py --algo fasttd3 --preset cpu --env "$task" --seed 0 --budget-seconds 600 \
-            --eval-every 60 --threads 1 --out "benchmarks/results/$task/fasttd3-defaults_seed0.csv" &
-        taskset -c 1 python benchmarks/learning.py --algo td3 --env "$task" --seed 0 --budget-seconds 600 \
-            --eval-every 60 --threads 1 --out "benchmarks/results/$task/td3-paired_seed0.csv" &
+        taskset -c 0 python benchmarks/learning.py --algo fasttd3 --preset cpu --env "$task" --seed "$seed" \
+            --budget-seconds 600 --eval-every 60 --threads 1 --out "benchmarks/results/$task/fasttd3-defaults_seed$seed.csv" &
+        taskset -c 1 python benchmarks/learning.py --algo td3 --env "$task" --seed "$seed" --budget-seconds 600 \
+            --eval-every 60 --threads 1 --out "benchmarks/results/$task/td3-paired_seed$seed.csv" &
         wait
     done
     python benchmarks/defaults_table.py
