@@ -181,18 +181,26 @@ def test_a_partial_torchrun_environment_is_refused_with_what_is_missing(monkeypa
     assert not th.distributed.is_initialized()
 
 
-def test_the_group_this_package_initialised_is_destroyed_before_the_interpreter_shuts_down():
-    # Left to the interpreter's shutdown, a gloo group's threads can abort the process (exit code -6)
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="lists the process's threads from Linux's /proc")
+def test_the_group_this_package_initialised_is_freed_with_its_threads_before_the_interpreter_shuts_down():
+    # Left to the interpreter's shutdown, a gloo group's threads can abort the process (exit code -6). The model's
+    # optimisers import torch._dynamo, which would hold the group in default arguments had it been imported after
+    # the group's initialisation: the group would then outlive destroy_process_group
     script = (
-        "import atexit, torch as th, torch.distributed as dist\n"
+        "import atexit, os, torch as th, torch.distributed as dist\n"
+        "from sb3_fasttd3 import FastTD3\n"
         "from sb3_fasttd3.common.distributed import init_process_group_from_torchrun\n"
+        "def gloo_threads():\n"
+        "    names = (open(f'/proc/self/task/{task}/comm').read().strip() for task in os.listdir('/proc/self/task'))\n"
+        "    return len([name for name in names if 'gloo' in name])\n"
         # Registered first, so it runs after this package's handler
-        "atexit.register(lambda: print('initialised at exit:', dist.is_initialized(), flush=True))\n"
+        "atexit.register(lambda: print('at exit:', dist.is_initialized(), gloo_threads(), flush=True))\n"
         "init_process_group_from_torchrun(th.device('cpu'))\n"
-        "print('initialised:', dist.is_initialized(), flush=True)\n"
+        "FastTD3('MlpPolicy', 'Pendulum-v1', batch_size=8, policy_kwargs=dict(net_arch=[8]))\n"
+        "print('initialised:', dist.is_initialized(), gloo_threads() > 0, flush=True)\n"
     )
     env = {**os.environ, "RANK": "0", "WORLD_SIZE": "1", "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(free_port()),
-           "PYTHONPATH": str(REPOSITORY)}  # fmt: skip
-    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+           "PYTHONPATH": str(REPOSITORY), "OMP_NUM_THREADS": "1"}  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert done.stdout.splitlines() == ["initialised: True", "initialised at exit: False"]
+    assert done.stdout.splitlines()[-2:] == ["initialised: True True", "at exit: False 0"]

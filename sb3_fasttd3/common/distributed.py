@@ -22,6 +22,13 @@ from stable_baselines3.common.logger import Logger
 
 from sb3_fasttd3.common.normalization import Moments
 
+if dist.is_available():
+    # Imported before any process group exists: its functions take ``group=group.WORLD`` as a default argument, so
+    # a first import after ``init_process_group`` (torch.optim imports it through torch._dynamo when the first
+    # optimiser is built) holds the default group until the interpreter's shutdown, where ``destroy_process_group``
+    # cannot free it and gloo's threads can abort the process ("terminate called without an active exception")
+    import torch.distributed.nn
+
 #: What torchrun sets for each rank
 TORCHRUN_VARIABLES = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
 #: Seconds a rank waits for the others in a collective before failing (when this package initialises the group)
