@@ -53,6 +53,11 @@ def write_csv(path: Path, columns: list[str], rows: list[dict[str, Any]]) -> Non
         writer.writerows(rows)
 
 
+def format_return(value: float) -> str:
+    """Returns near 0 (Reacher's, Pusher's) keep two decimals, so that two runs do not print the same."""
+    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.2f}"
+
+
 def hyperparams_file(algo: str, variant: str = "cpu") -> Path:
     """The package's file of ``variant`` (``sb3_fasttd3.zoo.VARIANTS``) for its algorithms, or rl_zoo3's for SB3's."""
     if algo in ALGORITHMS:

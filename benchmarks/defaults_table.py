@@ -1,20 +1,24 @@
 """The defaults lane's table: FastTD3 with its defaults beside SB3's TD3 at equal training wall-clock, per MuJoCo v5 task.
 
 Reads the runs of ``bash benchmarks/run_learning.sh defaults`` (``results/<task>/fasttd3-defaults_seed0.csv`` and
-``td3-paired_seed0.csv``, written side by side, each on its own core) and prints, per task, each run's last evaluation
-at the budget with the transitions and gradient updates behind it, their ratio and the verdict. A task both solve
-(a return at its ceiling) is a tie, which does not count as beaten. Where the task has a shipped entry and
-``bash benchmarks/run_learning.sh shipped`` has run it (``fasttd3-shipped_seed0.csv``), the defaults' return is also
-given as a share of the entry's at the same budget (the target: at least 80%). The processor comes from the runs'
-metadata.
+``td3-paired_seed0.csv``, or another ``--seed``'s, written side by side, each on its own core) and prints, per task,
+each run's last evaluation at the budget with the transitions and gradient updates behind it, their ratio and the
+verdict. A task both solve (a return at its ceiling) is a tie, which does not count as beaten. Where the task has a
+shipped entry and ``bash benchmarks/run_learning.sh shipped`` has run it (``fasttd3-shipped_seed0.csv``), the
+defaults' return is also given as a share of the entry's at the same budget (the target: at least 80%). The
+processor comes from the runs' metadata.
 
-    python benchmarks/defaults_table.py [--at SECONDS]
+    python benchmarks/defaults_table.py [--at SECONDS] [--seed N]
 """
 
 import argparse
 import csv
 import json
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import format_return
 
 RESULTS = Path(__file__).parent / "results"
 TASKS = [
@@ -40,11 +44,6 @@ def last_row_within(path: Path, seconds: float) -> dict[str, float] | None:
     return rows[-1] if rows else None
 
 
-def format_return(value: float) -> str:
-    """Returns near 0 (Reacher's, Pusher's) keep two decimals, so that two runs do not print the same."""
-    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.2f}"
-
-
 def format_ratio(ours: float, theirs: float) -> str:
     """Ours over theirs; a ratio says nothing where their return is not positive (the verdict still compares)."""
     return f"{ours / theirs:.2f}" if theirs > 0 else "n/a"
@@ -60,7 +59,9 @@ def verdict(task: str, ours: float, theirs: float) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--at", type=float, default=600.0, help="training seconds at which the runs are compared")
+    parser.add_argument("--seed", type=int, default=0, help="the seed whose runs are compared")
     args = parser.parse_args()
+    seed = f"seed{args.seed}"
     print(
         f"| task | FastTD3 defaults at {args.at:.0f} s | transitions | updates | SB3 TD3 | transitions | updates "
         "| ratio | verdict | shipped entry | defaults / entry |"
@@ -69,17 +70,17 @@ def main() -> None:
     beaten, compared, processors = 0, 0, set()
     entries_reached, entries_compared = 0, 0
     for task in TASKS:
-        ours = last_row_within(RESULTS / task / "fasttd3-defaults_seed0.csv", args.at)
-        theirs = last_row_within(RESULTS / task / "td3-paired_seed0.csv", args.at)
+        ours = last_row_within(RESULTS / task / f"fasttd3-defaults_{seed}.csv", args.at)
+        theirs = last_row_within(RESULTS / task / f"td3-paired_{seed}.csv", args.at)
         if ours is None or theirs is None:
             print(f"| {task} | not run | | | | | | | | | |")
             continue
-        metadata = json.loads((RESULTS / task / "fasttd3-defaults_seed0.json").read_text())
+        metadata = json.loads((RESULTS / task / f"fasttd3-defaults_{seed}.json").read_text())
         processors.add(metadata["machine"]["cpu"])
         compared += 1
         outcome = verdict(task, ours["eval_return_mean"], theirs["eval_return_mean"])
         beaten += outcome == "beats"
-        entry = last_row_within(RESULTS / task / "fasttd3-shipped_seed0.csv", args.at)
+        entry = last_row_within(RESULTS / task / f"fasttd3-shipped_{seed}.csv", args.at)
         entry_cells = "| |"
         if entry is not None:
             share = ours["eval_return_mean"] / entry["eval_return_mean"] if entry["eval_return_mean"] > 0 else float("nan")

@@ -40,6 +40,7 @@ import argparse
 import contextlib
 import csv
 import json
+import sys
 from collections import defaultdict
 from collections.abc import Iterator
 from pathlib import Path
@@ -50,6 +51,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from rliable import library, metrics, plot_utils
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import format_return
 
 THRESHOLDS = {
     "HalfCheetah-v5": [3000, 5000, 8000],
@@ -314,10 +318,6 @@ def plot_profile(
     figure.savefig(path, dpi=120)
     plt.close(figure)
     return path
-
-
-def format_return(value: float) -> str:
-    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.2f}"
 
 
 def format_time(seconds: float, budget: float) -> str:

@@ -425,12 +425,12 @@ def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_
     table = load_benchmark("defaults_table")
     monkeypatch.setattr(table, "RESULTS", tmp_path)
 
-    def write(task: str, lane: str, rows: list[tuple[float, float]]) -> None:
+    def write(task: str, lane: str, rows: list[tuple[float, float]], seed: int = 0) -> None:
         (tmp_path / task).mkdir(exist_ok=True)
         lines = ["wall_clock_s,transitions,gradient_steps,eval_return_mean,eval_return_std"]
         lines += [f"{seconds},{100 * seconds},{10 * seconds},{value},1.0" for seconds, value in rows]
-        (tmp_path / task / f"{lane}_seed0.csv").write_text("\n".join(lines) + "\n")
-        (tmp_path / task / f"{lane}_seed0.json").write_text(json.dumps({"machine": {"cpu": "Test CPU"}}))
+        (tmp_path / task / f"{lane}_seed{seed}.csv").write_text("\n".join(lines) + "\n")
+        (tmp_path / task / f"{lane}_seed{seed}.json").write_text(json.dumps({"machine": {"cpu": "Test CPU"}}))
 
     write("HalfCheetah-v5", "fasttd3-defaults", [(0.0, -1.0), (590.0, 3000.0), (660.0, 9999.0)])  # 660 s: past the budget
     write("HalfCheetah-v5", "td3-paired", [(0.0, -1.0), (600.5, 1500.0)])
@@ -454,3 +454,12 @@ def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_
     assert "| Walker2d-v5 | not run |" in printed
     assert "beats SB3 TD3 on 2 of 4 tasks run; processor: Test CPU" in printed
     assert "80% of its shipped entry's return on 1 of the 2 tasks whose entry has run" in printed
+
+    # Another seed's pairs, and only theirs
+    write("Hopper-v5", "fasttd3-defaults", [(600.0, 700.0)], seed=1)
+    write("Hopper-v5", "td3-paired", [(600.0, 350.0)], seed=1)
+    monkeypatch.setattr(sys, "argv", ["defaults_table.py", "--seed", "1"])
+    table.main()
+    printed = capsys.readouterr().out
+    assert "| Hopper-v5 | 700 | 60000 | 6000 | 350 | 60000 | 6000 | 2.00 | beats | |" in printed
+    assert "| HalfCheetah-v5 | not run |" in printed and "beats SB3 TD3 on 1 of 1 tasks run" in printed
