@@ -203,4 +203,4 @@ def test_the_group_this_package_initialised_is_freed_with_its_threads_before_the
            "PYTHONPATH": str(REPOSITORY), "OMP_NUM_THREADS": "1"}  # fmt: skip
     done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert done.stdout.splitlines()[-2:] == ["initialised: True True", "at exit: False 0"]
+    assert done.stdout.splitlines() == ["initialised: True True", "at exit: False 0"]
