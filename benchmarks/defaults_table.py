@@ -86,7 +86,7 @@ def main() -> None:
             share = ours["eval_return_mean"] / entry["eval_return_mean"] if entry["eval_return_mean"] > 0 else float("nan")
             entries_compared += 1
             entries_reached += share >= ENTRY_SHARE_TARGET
-            entry_cells = f"| {format_return(entry['eval_return_mean'])} | {100 * share:.0f}% |"
+            entry_cells = f"| {format_return(entry['eval_return_mean'])} | {100 * share:.1f}% |"
         print(
             f"| {task} | {format_return(ours['eval_return_mean'])} | {ours['transitions']:.0f} | {ours['gradient_steps']:.0f} "
             f"| {format_return(theirs['eval_return_mean'])} | {theirs['transitions']:.0f} | {theirs['gradient_steps']:.0f} "

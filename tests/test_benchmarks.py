@@ -438,7 +438,7 @@ def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_
     write("InvertedPendulum-v5", "td3-paired", [(600.0, 1000.0)])
     write("Hopper-v5", "fasttd3-defaults", [(600.0, 900.0)])
     write("Hopper-v5", "td3-paired", [(600.0, 1800.0)])
-    # The shipped entries: HalfCheetah's at 3500 (3000 is 86% of it), Hopper's at 1200 (900 is 75%)
+    # The shipped entries: HalfCheetah's at 3500 (3000 is 85.7% of it), Hopper's at 1200 (900 is 75.0%)
     write("HalfCheetah-v5", "fasttd3-shipped", [(300.0, 2000.0), (600.0, 3500.0)])
     write("Hopper-v5", "fasttd3-shipped", [(600.0, 1200.0)])
     # Negative returns near 0: two decimals, no ratio, and the higher return still beats
@@ -447,9 +447,9 @@ def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_
     monkeypatch.setattr(sys, "argv", ["defaults_table.py", "--at", "600"])
     table.main()
     printed = capsys.readouterr().out
-    assert "| HalfCheetah-v5 | 3000 | 59000 | 5900 | 1500 | 60050 | 6005 | 2.00 | beats | 3500 | 86% |" in printed
+    assert "| HalfCheetah-v5 | 3000 | 59000 | 5900 | 1500 | 60050 | 6005 | 2.00 | beats | 3500 | 85.7% |" in printed
     assert "| InvertedPendulum-v5 | 1000 |" in printed and "tie (both solve) | |" in printed
-    assert "| Hopper-v5 | 900 |" in printed and "0.50 | loses | 1200 | 75% |" in printed
+    assert "| Hopper-v5 | 900 |" in printed and "0.50 | loses | 1200 | 75.0% |" in printed
     assert "| Reacher-v5 | -4.51 | 60000 | 6000 | -5.20 | 60000 | 6000 | n/a | beats | |" in printed
     assert "| Walker2d-v5 | not run |" in printed
     assert "beats SB3 TD3 on 2 of 4 tasks run; processor: Test CPU" in printed
