@@ -31,8 +31,6 @@ from sb3_fasttd3.common.validation import check_spaces
 
 SelfFastOffPolicyAlgorithm = TypeVar("SelfFastOffPolicyAlgorithm", bound="FastOffPolicyAlgorithm")
 
-#: The support a fitted one starts as, until the first gradient step fits it to the rewards seen
-FITTED_SUPPORT_PLACEHOLDER = (-1.0, 1.0)
 #: Slots per env when ``buffer_size=None``, and vector steps of random actions when ``learning_starts=None``
 DEFAULT_SLOTS_PER_ENV = 10240
 DEFAULT_WARMUP_STEPS = 10
@@ -175,17 +173,14 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
         self.set_random_seed(self.seed)
         # The buffer is allocated by learn(): loading a model to evaluate it must not reserve its memory
         policy_kwargs = {key: value for key, value in self.policy_kwargs.items() if key != "learning_rate_end"}
-        if self._fits_support:
-            # A fitted support's critics start at its top, r_max / (1 - gamma) (see FastPolicy's critic_initial_value)
-            policy_kwargs["critic_initial_value"] = FITTED_SUPPORT_PLACEHOLDER[1]
+        # A fitted support starts as [-1, 1] until the first gradient step, its critics at its top (FastPolicy's docstring)
+        fitted = dict(v_min=-1.0, v_max=1.0, critic_initial_value=1.0)
         self.policy = self.policy_class(
             self.observation_space,
             self.action_space,
             self.lr_schedule,
             num_atoms=self.num_atoms,
-            # (A fitted support starts at [-1, 1]: the first gradient step fits it to the rewards seen)
-            v_min=FITTED_SUPPORT_PLACEHOLDER[0] if self._fits_support else self.v_min,
-            v_max=FITTED_SUPPORT_PLACEHOLDER[1] if self._fits_support else self.v_max,
+            **(fitted if self._fits_support else dict(v_min=self.v_min, v_max=self.v_max)),
             normalize_obs=self.normalize_obs,
             **policy_kwargs,
         ).to(self.device)
