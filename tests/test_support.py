@@ -161,25 +161,6 @@ def test_the_default_support_fits_the_rewards_seen_and_clips_nothing(algorithm):
     assert model.critic_target.support[0].item() == pytest.approx(model.critic.support[0].item(), rel=0.05)
 
 
-@pytest.mark.parametrize("algorithm", [FastTD3, FastSAC])
-def test_the_critics_of_a_fitted_support_start_at_its_top_where_the_fixed_supports_start_at_their_midpoint(algorithm):
-    # Rewards in [-3, 1] (Ant's random actions reach lower than higher): the support's midpoint, -100, is below 0
-    low, high = -3.0, 1.0
-    model = algorithm("MlpPolicy", scaled_pendulum(1.0), seed=0, **{**TINY, "policy_kwargs": dict(net_arch=[64, 64])})
-    model.reward_range = th.tensor([low, high])
-    fit_support_(model.critic.support, model.critic_target.support, model._fitted_bounds(), untrained=True)
-    v_min, v_max = low / (1 - model.gamma), high / (1 - model.gamma)
-    assert model.critic.support[[0, -1]].tolist() == [pytest.approx(v_min), pytest.approx(v_max)]
-    obs, actions = 3.0 * th.randn(512, 3), 2.0 * th.rand(512, 1) - 1.0
-    for critic in (model.critic, model.critic_target):
-        values = critic.q_values(obs, actions)
-        # Every input and both twins: the mean of a Gaussian halved at the top atom, 0.8 std (5% of the width) below it
-        assert (values - (v_max - 0.04 * (v_max - v_min))).abs().max().item() < 0.02 * (v_max - v_min)
-    # The same bounds set by hand keep PyTorch's initialisation, near the midpoint (bit for bit as before)
-    fixed = algorithm("MlpPolicy", scaled_pendulum(1.0), seed=0, v_min=v_min, v_max=v_max, **TINY)
-    assert (fixed.critic.q_values(obs, actions) - (v_min + v_max) / 2).abs().max().item() < 0.05 * (v_max - v_min)
-
-
 def test_the_fitted_support_scales_with_the_rewards_so_training_does_not_depend_on_their_unit():
     def trained(scale: float, **kwargs) -> FastTD3:
         return FastTD3("MlpPolicy", scaled_pendulum(scale), seed=0, **{**TINY, **kwargs}).learn(800)

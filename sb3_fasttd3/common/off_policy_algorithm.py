@@ -173,14 +173,14 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
         self.set_random_seed(self.seed)
         # The buffer is allocated by learn(): loading a model to evaluate it must not reserve its memory
         policy_kwargs = {key: value for key, value in self.policy_kwargs.items() if key != "learning_rate_end"}
-        # A fitted support starts as [-1, 1] until the first gradient step, its critics at its top (FastPolicy's docstring)
-        fitted = dict(v_min=-1.0, v_max=1.0, critic_initial_value=1.0)
         self.policy = self.policy_class(
             self.observation_space,
             self.action_space,
             self.lr_schedule,
             num_atoms=self.num_atoms,
-            **(fitted if self._fits_support else dict(v_min=self.v_min, v_max=self.v_max)),
+            # (A fitted support starts at [-1, 1]: the first gradient step fits it to the rewards seen)
+            v_min=-1.0 if self._fits_support else self.v_min,
+            v_max=1.0 if self._fits_support else self.v_max,
             normalize_obs=self.normalize_obs,
             **policy_kwargs,
         ).to(self.device)

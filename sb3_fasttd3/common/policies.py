@@ -281,11 +281,6 @@ class FastPolicy(BasePolicy):
         (500 for ``[-250, 1250]``); the bootstrapped targets unlearn that by a factor ``gamma`` per
         ``1 / tau`` updates. Measured on HalfCheetah (benchmarks/README.md, "Learning across seeds"), starting
         at 0 made the early actor aggressive and more seeds flipped onto their backs, so it is not the default.
-        The algorithm sets it for a fitted support (``v_min="auto"``): there the critics start at the support's
-        top, ``r_max / (1 - gamma)``, as optimistic as a hand-set support's midpoint usually is; a fitted
-        support's midpoint lies below 0 where the rewards seen reach lower than higher, and critics that start
-        there value ending an episode above living on (Ant-v5: benchmarks/README.md, "Defaults across the MuJoCo
-        v5 suite").
         SimbaV2 critics keep their own head
     """
 
