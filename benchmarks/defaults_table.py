@@ -6,9 +6,11 @@ each run's last evaluation at the budget with the transitions and gradient updat
 verdict. A task both solve (a return at its ceiling) is a tie, which does not count as beaten. Where the task has a
 shipped entry and ``bash benchmarks/run_learning.sh shipped`` has run it (``fasttd3-shipped_seed0.csv``), the
 defaults' return is also given as a share of the entry's at the same budget (the target: at least 80%). The
-processor comes from the runs' metadata.
+processor comes from the runs' metadata. ``--ours``, ``--theirs`` and ``--entry`` name other lanes to compare (each
+a list: per task, the first lane with a run), e.g. a candidate's runs beside the TD3 runs made with them where there
+are some, and the earlier ones elsewhere.
 
-    python benchmarks/defaults_table.py [--at SECONDS] [--seed N]
+    python benchmarks/defaults_table.py [--at SECONDS] [--seed N] [--ours LANE...] [--theirs LANE...] [--entry LANE...]
 """
 
 import argparse
@@ -44,6 +46,16 @@ def last_row_within(path: Path, seconds: float) -> dict[str, float] | None:
     return rows[-1] if rows else None
 
 
+def first_run(task_dir: Path, lanes: list[str], seed: str, seconds: float) -> tuple[dict[str, float] | None, Path]:
+    """:return: The last evaluation at ``seconds`` of the first of ``lanes`` with a run of the task, and its CSV path."""
+    for lane in lanes:
+        path = task_dir / f"{lane}_{seed}.csv"
+        row = last_row_within(path, seconds)
+        if row is not None:
+            return row, path
+    return None, task_dir / f"{lanes[0]}_{seed}.csv"
+
+
 def format_ratio(ours: float, theirs: float) -> str:
     """Ours over theirs; a ratio says nothing where their return is not positive (the verdict still compares)."""
     return f"{ours / theirs:.2f}" if theirs > 0 else "n/a"
@@ -60,27 +72,32 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--at", type=float, default=600.0, help="training seconds at which the runs are compared")
     parser.add_argument("--seed", type=int, default=0, help="the seed whose runs are compared")
+    parser.add_argument("--ours", nargs="+", default=["fasttd3-defaults"], help="FastTD3's lanes, in order of preference")
+    parser.add_argument("--theirs", nargs="+", default=["td3-paired"], help="TD3's lanes, in order of preference")
+    parser.add_argument("--entry", nargs="+", default=["fasttd3-shipped"], help="the entries' lanes, in order of preference")
     args = parser.parse_args()
     seed = f"seed{args.seed}"
+    # What FastTD3's runs are: its defaults, or the lane named first
+    runs = "defaults" if args.ours == parser.get_default("ours") else args.ours[0]
     print(
-        f"| task | FastTD3 defaults at {args.at:.0f} s | transitions | updates | SB3 TD3 | transitions | updates "
-        "| ratio | verdict | shipped entry | defaults / entry |"
+        f"| task | FastTD3 {runs} at {args.at:.0f} s | transitions | updates | SB3 TD3 | transitions | updates "
+        f"| ratio | verdict | shipped entry | {runs} / entry |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|")
     beaten, compared, processors = 0, 0, set()
     entries_reached, entries_compared = 0, 0
     for task in TASKS:
-        ours = last_row_within(RESULTS / task / f"fasttd3-defaults_{seed}.csv", args.at)
-        theirs = last_row_within(RESULTS / task / f"td3-paired_{seed}.csv", args.at)
+        ours, ours_path = first_run(RESULTS / task, args.ours, seed, args.at)
+        theirs, _ = first_run(RESULTS / task, args.theirs, seed, args.at)
         if ours is None or theirs is None:
             print(f"| {task} | not run | | | | | | | | | |")
             continue
-        metadata = json.loads((RESULTS / task / f"fasttd3-defaults_{seed}.json").read_text())
+        metadata = json.loads(ours_path.with_suffix(".json").read_text())
         processors.add(metadata["machine"]["cpu"])
         compared += 1
         outcome = verdict(task, ours["eval_return_mean"], theirs["eval_return_mean"])
         beaten += outcome == "beats"
-        entry = last_row_within(RESULTS / task / f"fasttd3-shipped_{seed}.csv", args.at)
+        entry, _ = first_run(RESULTS / task, args.entry, seed, args.at)
         entry_cells = "| |"
         if entry is not None:
             share = ours["eval_return_mean"] / entry["eval_return_mean"] if entry["eval_return_mean"] > 0 else float("nan")
@@ -92,7 +109,7 @@ def main() -> None:
             f"| {format_return(theirs['eval_return_mean'])} | {theirs['transitions']:.0f} | {theirs['gradient_steps']:.0f} "
             f"| {format_ratio(ours['eval_return_mean'], theirs['eval_return_mean'])} | {outcome} {entry_cells}"
         )
-    print(f"\nFastTD3 with its defaults beats SB3 TD3 on {beaten} of {compared} tasks run; processor: {', '.join(processors)}")
+    print(f"\nFastTD3 ({runs}) beats SB3 TD3 on {beaten} of {compared} tasks run; processor: {', '.join(processors)}")
     if entries_compared:
         print(
             f"It reaches {100 * ENTRY_SHARE_TARGET:.0f}% of its shipped entry's return on {entries_reached} of the "

@@ -463,3 +463,19 @@ def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_
     printed = capsys.readouterr().out
     assert "| Hopper-v5 | 700 | 60000 | 6000 | 350 | 60000 | 6000 | 2.00 | beats | |" in printed
     assert "| HalfCheetah-v5 | not run |" in printed and "beats SB3 TD3 on 1 of 1 tasks run" in printed
+
+    # A candidate's lane: per task, the first of the listed lanes with a run (Hopper's own TD3 pair, HalfCheetah's
+    # earlier one; HalfCheetah's rerun entry, Hopper's earlier one)
+    write("Hopper-v5", "fasttd3-candidate", [(600.0, 1500.0)])
+    write("Hopper-v5", "td3-paired-candidate", [(600.0, 500.0)])
+    write("HalfCheetah-v5", "fasttd3-candidate", [(600.0, 4000.0)])
+    write("HalfCheetah-v5", "fasttd3-shipped-rerun", [(600.0, 5000.0)])
+    lanes = ["--ours", "fasttd3-candidate", "--theirs", "td3-paired-candidate", "td3-paired"]
+    monkeypatch.setattr(sys, "argv", ["defaults_table.py", *lanes, "--entry", "fasttd3-shipped-rerun", "fasttd3-shipped"])
+    table.main()
+    printed = capsys.readouterr().out
+    assert "| task | FastTD3 fasttd3-candidate at 600 s |" in printed and "| fasttd3-candidate / entry |" in printed
+    assert "| Hopper-v5 | 1500 | 60000 | 6000 | 500 | 60000 | 6000 | 3.00 | beats | 1200 | 125.0% |" in printed
+    assert "| HalfCheetah-v5 | 4000 | 60000 | 6000 | 1500 | 60050 | 6005 | 2.67 | beats | 5000 | 80.0% |" in printed
+    assert "| Reacher-v5 | not run |" in printed and "FastTD3 (fasttd3-candidate) beats SB3 TD3 on 2 of 2 tasks" in printed
+    assert "80% of its shipped entry's return on 2 of the 2 tasks" in printed
