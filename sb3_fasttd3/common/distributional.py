@@ -109,6 +109,33 @@ def gaussian_logits(support: th.Tensor, centre: float, std: float) -> th.Tensor:
     return (-0.5 * ((support - centre) / std) ** 2).clamp(min=-20.0).log_softmax(dim=-1)
 
 
+def tilted_logits(support: th.Tensor, mean: float, max_tilt: float = 20.0) -> th.Tensor:
+    """
+    The most uniform distribution on the atoms whose expectation is ``mean`` (the maximum-entropy one):
+    ``p_j`` proportional to ``exp(tilt * x_j)``, with ``x_j`` the atoms' positions from 0 (``v_min``) to 1
+    (``v_max``) and the tilt found by bisection. The tilt is bounded by ``max_tilt``: the top atom is at most
+    ``exp(max_tilt)`` times as likely as the bottom one, so a mean within about ``1 / max_tilt`` of the width of
+    either end gets the nearest expectation that allows.
+
+    :param support: The atoms, ``(num_atoms,)``, evenly spaced and increasing
+    :param mean: The expectation wanted, in the support's units
+    :param max_tilt: The largest tilt, either way
+    :return: Logits (log-probabilities), ``(num_atoms,)``, on the support's device; uniform for the midpoint
+    """
+    # (The atoms are evenly spaced: their positions do not depend on the support's unit, nor do the logits)
+    positions = th.linspace(0.0, 1.0, support.shape[0], dtype=th.float64)
+    low_atom, high_atom = support[[0, -1]].tolist()
+    target = (mean - low_atom) / (high_atom - low_atom)
+    low, high = -max_tilt, max_tilt
+    for _ in range(60):  # the expectation increases with the tilt
+        tilt = (low + high) / 2
+        if (positions * (tilt * positions).softmax(dim=-1)).sum().item() < target:
+            low = tilt
+        else:
+            high = tilt
+    return (tilt * positions).log_softmax(dim=-1).to(support.device, support.dtype)
+
+
 def twin_categorical_loss(
     log_probs: th.Tensor,
     next_probs: th.Tensor,

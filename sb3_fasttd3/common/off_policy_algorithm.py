@@ -19,7 +19,7 @@ from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples, 
 from sb3_fasttd3.common.checkpoints import Checkpointing
 from sb3_fasttd3.common.diagnostics import clip_gradients, normalizer_statistics
 from sb3_fasttd3.common.distributed import DataParallel, SingleProcess, is_main_process, rank_device
-from sb3_fasttd3.common.distributional import describe_support, fit_support_, fitted_support_bounds
+from sb3_fasttd3.common.distributional import describe_support, fitted_support_bounds
 from sb3_fasttd3.common.monitor import TrainingMonitor
 from sb3_fasttd3.common.normalization import RewardScaler
 from sb3_fasttd3.common.policies import FastPolicy
@@ -295,7 +295,7 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
         """
         assert self.replay_buffer is not None
         if self._fits_support:
-            fit_support_(self.critic.support, self.critic_target.support, self._fitted_bounds(), self._n_updates == 0)
+            self.policy.fit_support_(self._fitted_bounds(), untrained=self._n_updates == 0)
         for _ in range(gradient_steps):
             with interrupts_deferred():
                 self._n_updates += 1

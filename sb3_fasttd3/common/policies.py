@@ -16,7 +16,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_fasttd3.common.distributional import expectation, gaussian_logits, make_support
+from sb3_fasttd3.common.distributional import expectation, fit_support_, gaussian_logits, make_support, tilted_logits
 from sb3_fasttd3.common.fused import fused_dtypes, mlp_forward
 from sb3_fasttd3.common.normalization import ObservationNormalizer
 from sb3_fasttd3.common.simba import make_network
@@ -147,13 +147,23 @@ class DistributionalCritic(BaseModel):
             for _ in range(n_critics)
         )
         self.register_buffer("support", make_support(v_min, v_max, num_atoms))
-        if initial_value is not None and network == "mlp":
-            # The output biases: a Gaussian on the support centred on initial_value (PyTorch's initialisation
-            # starts near the support's midpoint, which bootstrapped targets unlearn only by gamma per target update)
-            logits = gaussian_logits(self.support, initial_value, INITIAL_DISTRIBUTION_WIDTH * (v_max - v_min))
-            with th.no_grad():
-                for q_network in self.q_networks:
-                    q_network[-1].bias.copy_(logits)
+        self.network = network
+        if initial_value is not None:
+            # PyTorch's initialisation starts near the support's midpoint, which bootstrapped targets unlearn only
+            # by gamma per target update
+            self.start_from(gaussian_logits(self.support, initial_value, INITIAL_DISTRIBUTION_WIDTH * (v_max - v_min)))
+
+    @th.no_grad()
+    def start_from(self, logits: th.Tensor) -> None:
+        """
+        Set the MLP critics' output biases to ``logits``: the distribution every critic starts from, up to what
+        its initial weights add per input (SimbaV2 critics keep their own head).
+
+        :param logits: Log-probabilities over the support, ``(num_atoms,)``
+        """
+        if self.network == "mlp":
+            for q_network in self.q_networks:
+                q_network[-1].bias.copy_(logits)
 
     def features(self, obs: PyTorchObs) -> th.Tensor:
         """:return: The features of preprocessed, normalised observations."""
@@ -383,6 +393,25 @@ class FastPolicy(BasePolicy):
         # Action bounds as tensors, to unscale actions on the device during rollouts
         self.register_buffer("action_low", th.as_tensor(action_space.low, dtype=th.float32).flatten(), persistent=False)
         self.register_buffer("action_high", th.as_tensor(action_space.high, dtype=th.float32).flatten(), persistent=False)
+
+    def fit_support_(self, bounds: th.Tensor, untrained: bool) -> None:
+        """
+        Fit the critics' support to ``bounds`` (:func:`~sb3_fasttd3.common.distributional.fit_support_`). Untrained
+        MLP critics (and their targets) then start with an expected value halfway between 0, the value after a
+        termination, and the support's top, ``r_max / (1 - gamma)``: above 0 wherever a reward seen is positive.
+        From a fitted support's midpoint, which lies below 0 where the rewards seen reach lower than higher, critics
+        value ending an episode above living on (Ant-v5: benchmarks/README.md, "Defaults across the MuJoCo v5 suite").
+
+        :param bounds: ``(v_min, v_max)``, ``(2,)`` (:func:`~sb3_fasttd3.common.distributional.fitted_support_bounds`)
+        :param untrained: Whether the critics have made no gradient step yet
+        """
+        fit_support_(self.critic.support, self.critic_target.support, bounds, untrained)
+        if untrained:
+            # The most uniform distribution with that expectation: the first targets move it as easily as they
+            # move PyTorch's near-uniform start (which it is where the support's bottom is 0)
+            logits = tilted_logits(self.critic.support, self.critic.support[-1].item() / 2)
+            self.critic.start_from(logits)
+            self.critic_target.start_from(logits)
 
     def make_features_extractor(self, keys: list[str] | None = None) -> BaseFeaturesExtractor:  # type: ignore[override]
         """:return: A features extractor of the observation keys ``keys`` (all of a non-Dict space for ``None``)."""
