@@ -8,7 +8,7 @@ shipped entry and ``bash benchmarks/run_learning.sh shipped`` has run it (``fast
 defaults' return is also given as a share of the entry's at the same budget (the target: at least 80%). The
 processor comes from the runs' metadata. ``--ours``, ``--theirs`` and ``--entry`` name other lanes to compare (each
 a list: per task, the first lane with a run), e.g. a candidate's runs beside the TD3 runs made with them where there
-are some, and the earlier ones elsewhere.
+are some, and the earlier ones elsewhere; a FastTD3 row from a lane other than the first names its lane.
 
     python benchmarks/defaults_table.py [--at SECONDS] [--seed N] [--ours LANE...] [--theirs LANE...] [--entry LANE...]
 """
@@ -78,7 +78,7 @@ def main() -> None:
     args = parser.parse_args()
     seed = f"seed{args.seed}"
     # What FastTD3's runs are: its defaults, or the lane named first
-    runs = "defaults" if args.ours == parser.get_default("ours") else args.ours[0]
+    runs = "defaults" if args.ours[0] == parser.get_default("ours")[0] else args.ours[0]
     print(
         f"| task | FastTD3 {runs} at {args.at:.0f} s | transitions | updates | SB3 TD3 | transitions | updates "
         f"| ratio | verdict | shipped entry | {runs} / entry |"
@@ -92,6 +92,8 @@ def main() -> None:
         if ours is None or theirs is None:
             print(f"| {task} | not run | | | | | | | | | |")
             continue
+        lane = ours_path.name.rsplit("_", 1)[0]
+        row_name = task if lane == args.ours[0] else f"{task} ({lane})"
         metadata = json.loads(ours_path.with_suffix(".json").read_text())
         processors.add(metadata["machine"]["cpu"])
         compared += 1
@@ -105,7 +107,8 @@ def main() -> None:
             entries_reached += share >= ENTRY_SHARE_TARGET
             entry_cells = f"| {format_return(entry['eval_return_mean'])} | {100 * share:.1f}% |"
         print(
-            f"| {task} | {format_return(ours['eval_return_mean'])} | {ours['transitions']:.0f} | {ours['gradient_steps']:.0f} "
+            f"| {row_name} | {format_return(ours['eval_return_mean'])} "
+            f"| {ours['transitions']:.0f} | {ours['gradient_steps']:.0f} "
             f"| {format_return(theirs['eval_return_mean'])} | {theirs['transitions']:.0f} | {theirs['gradient_steps']:.0f} "
             f"| {format_ratio(ours['eval_return_mean'], theirs['eval_return_mean'])} | {outcome} {entry_cells}"
         )

@@ -479,3 +479,10 @@ def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_
     assert "| HalfCheetah-v5 | 4000 | 60000 | 6000 | 1500 | 60050 | 6005 | 2.67 | beats | 5000 | 80.0% |" in printed
     assert "| Reacher-v5 | not run |" in printed and "FastTD3 (fasttd3-candidate) beats SB3 TD3 on 2 of 2 tasks" in printed
     assert "80% of its shipped entry's return on 2 of the 2 tasks" in printed
+
+    # The defaults with an earlier version's runs where the current one has none: those rows name their lane
+    write("InvertedPendulum-v5", "fasttd3-defaults-earlier", [(600.0, 1000.0)])
+    monkeypatch.setattr(sys, "argv", ["defaults_table.py", "--ours", "fasttd3-defaults-current", "fasttd3-defaults-earlier"])
+    table.main()
+    printed = capsys.readouterr().out
+    assert "| InvertedPendulum-v5 (fasttd3-defaults-earlier) | 1000 |" in printed and "| Hopper-v5 | not run |" in printed

@@ -18,6 +18,7 @@ from sb3_fasttd3.common.distributional import (
     fit_support_,
     fitted_support_bounds,
     make_support,
+    tilted_logits,
     twin_categorical_loss,
 )
 from tests.helpers import assert_learns, pendulum_eval_env
@@ -86,6 +87,31 @@ def test_fitting_moves_the_critics_atoms_and_the_targets_only_while_untrained():
     assert support.tolist() == [-4.0, -2.0, 0.0, 2.0, 4.0] and th.equal(target, support)
     fit_support_(support, target, th.tensor([0.0, 8.0]), untrained=False)
     assert support.tolist() == [0.0, 2.0, 4.0, 6.0, 8.0] and target.tolist() == [-4.0, -2.0, 0.0, 2.0, 4.0]
+
+
+@settings(max_examples=60, deadline=None)
+@given(low=st.floats(-1000, 0), width=st.floats(0.1, 2000), num_atoms=st.integers(2, 101), fraction=st.floats(0.06, 0.94))
+def test_the_tilted_start_is_the_most_uniform_distribution_with_the_expectation_asked(low, width, num_atoms, fraction):
+    support = th.linspace(low, low + width, num_atoms, dtype=th.float64)
+    mean = low + fraction * width
+    logits = tilted_logits(support, mean)
+    probs = logits.exp()
+    assert probs.sum().item() == pytest.approx(1.0, abs=1e-9)
+    # The expectation asked, where a tilt of at most 20 reaches it
+    assert (probs * support).sum().item() == pytest.approx(mean, abs=1e-6 * width)
+    # The maximum-entropy distribution with a given mean is the exponential family: log-probabilities affine in
+    # the atoms (equal steps from one atom to the next), which determines it uniquely
+    steps = logits.diff()
+    assert (steps - steps.mean()).abs().max().item() < 1e-9
+
+
+def test_the_tilted_start_is_uniform_at_the_midpoint_and_bounded_at_the_ends():
+    support = th.linspace(-600.0, 400.0, 101)
+    assert th.allclose(tilted_logits(support, -100.0).exp(), th.full((101,), 1 / 101), atol=1e-7)
+    for end, sign in ((400.0, 1.0), (-600.0, -1.0)):
+        logits = tilted_logits(support, end)
+        # The top atom at most exp(20) times as likely as the bottom one: the nearest expectation that allows
+        assert sign * (logits[-1] - logits[0]).item() == pytest.approx(20.0, abs=1e-4)
 
 
 def brute_force_projection(probs, rewards, discounts, support, source_support):
@@ -159,6 +185,30 @@ def test_the_default_support_fits_the_rewards_seen_and_clips_nothing(algorithm):
     assert records.values["train/support_min"][-1] == pytest.approx(model.critic.support[0].item())
     # The target critics' atoms follow the critics' (Polyak averaging) and stay within the same range
     assert model.critic_target.support[0].item() == pytest.approx(model.critic.support[0].item(), rel=0.05)
+
+
+@pytest.mark.parametrize("algorithm", [FastTD3, FastSAC])
+def test_the_critics_of_a_fitted_support_start_halfway_to_its_top_where_fixed_supports_start_at_their_midpoint(algorithm):
+    # Rewards in [-3, 1] (as Ant's random actions reach lower than higher): the support's midpoint, -100, is below 0,
+    # where critics would value ending an episode above living on
+    low, high = -3.0, 1.0
+    model = algorithm("MlpPolicy", scaled_pendulum(1.0), seed=0, **TINY)
+    v_min, v_max = low / (1 - model.gamma), high / (1 - model.gamma)
+    fixed = algorithm("MlpPolicy", scaled_pendulum(1.0), seed=0, v_min=v_min, v_max=v_max, **TINY)
+    model.reward_range = th.tensor([low, high])
+    model.policy.fit_support_(model._fitted_bounds(), untrained=True)
+    assert model.critic.support[[0, -1]].tolist() == [pytest.approx(v_min), pytest.approx(v_max)]
+    obs, actions = 3.0 * th.randn(512, 3, generator=th.Generator().manual_seed(0)), th.rand(512, 1) * 2 - 1
+    for critic in (model.critic, model.critic_target):
+        values = critic.q_values(obs, actions)  # [twins, batch]
+        # Every input and both twins: near v_max / 2 = 50 (the initial weights add a little per input)
+        assert (values - v_max / 2).abs().max().item() < 0.03 * (v_max - v_min)
+    # The same bounds set by hand keep PyTorch's initialisation, near the midpoint (bit for bit as before)
+    assert (fixed.critic.q_values(obs, actions) - (v_min + v_max) / 2).abs().max().item() < 0.05 * (v_max - v_min)
+    # Critics that have trained keep what they learnt when the support is refitted
+    biases = [q_network[-1].bias.clone() for q_network in model.critic.q_networks]
+    model.policy.fit_support_(model._fitted_bounds() * 2, untrained=False)
+    assert all(th.equal(q_network[-1].bias, bias) for q_network, bias in zip(model.critic.q_networks, biases))
 
 
 def test_the_fitted_support_scales_with_the_rewards_so_training_does_not_depend_on_their_unit():

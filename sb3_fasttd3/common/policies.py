@@ -291,6 +291,7 @@ class FastPolicy(BasePolicy):
         (500 for ``[-250, 1250]``); the bootstrapped targets unlearn that by a factor ``gamma`` per
         ``1 / tau`` updates. Measured on HalfCheetah (benchmarks/README.md, "Learning across seeds"), starting
         at 0 made the early actor aggressive and more seeds flipped onto their backs, so it is not the default.
+        A fitted support (``v_min="auto"``) starts its critics in its own way (:meth:`fit_support_`).
         SimbaV2 critics keep their own head
     """
 

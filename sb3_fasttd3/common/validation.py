@@ -157,7 +157,8 @@ def check_support(checker: ArgumentChecker, v_min: Any, v_max: Any, policy_kwarg
         checker.require(
             not isinstance(policy_kwargs, dict) or policy_kwargs.get("critic_initial_value") is None,
             "policy_kwargs['critic_initial_value'] needs a fixed support (numbers for v_min and v_max): "
-            "a fitted support (v_min='auto', v_max='auto') is only known once rewards are seen",
+            "a fitted support (v_min='auto', v_max='auto') is only known once rewards are seen, and its critics "
+            "start halfway between 0 and its top",
         )
         return
     if any(fitted):

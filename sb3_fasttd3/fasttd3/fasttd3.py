@@ -78,7 +78,8 @@ class FastTD3(FastOffPolicyAlgorithm):
         smallest and largest rewards so far (in the critics' units), refitted on the device before each
         ``train()``; the target critics' atoms follow it by Polyak averaging and their distributions are projected
         onto it. It holds every discounted return of those rewards, so no target is clipped, and it scales with
-        the rewards, so a task learns the same whatever their unit. A number fixes the support
+        the rewards, so a task learns the same whatever their unit. Its critics start halfway between 0 and its
+        top (:meth:`~sb3_fasttd3.common.policies.FastPolicy.fit_support_`). A number fixes the support
     :param v_max: Largest value of the support, or ``"auto"`` (with ``v_min="auto"``)
     :param strict_support: Stop training with ``TrainingDivergedError`` when over a logging window more than 90%
         of the critic targets' mass falls outside the support; otherwise training warns once when more than 10%
