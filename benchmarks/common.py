@@ -3,6 +3,7 @@
 import csv
 import os
 import platform
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,28 @@ def machine_info() -> dict[str, Any]:
         "python": platform.python_version(),
         "sb3_fasttd3": sb3_fasttd3.__version__,
     }
+
+
+def code_version(repo: Path = Path(__file__).parent.parent) -> str | None:
+    """The commit the figures were measured at (short hash), with ``+changes`` where the package or the benchmarks'
+    code differed from it.
+
+    :param repo: the checkout (this one by default)
+    :return: the version, or None outside a git checkout
+    """
+
+    def git(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, check=False)
+
+    try:
+        head = git("rev-parse", "--short", "HEAD")
+        if head.returncode != 0:
+            return None
+        # The results written while a lane runs are not code: they do not mark the commit as changed
+        changed = git("diff", "--quiet", "HEAD", "--", "sb3_fasttd3", "benchmarks", ":(exclude)benchmarks/results")
+    except OSError:
+        return None
+    return head.stdout.strip() + ("+changes" if changed.returncode != 0 else "")
 
 
 def write_csv(path: Path, columns: list[str], rows: list[dict[str, Any]]) -> None:

@@ -7,7 +7,7 @@ of *training* wall-clock (evaluation time is excluded from the clock) or, with
 ``--eval-every-transitions``, every that many transitions (the first evaluation at or after each
 multiple: tables per unit of work that do not depend on the processor), and writes a CSV of
 ``wall_clock_s, transitions, gradient_steps, eval_return_mean, eval_return_std`` with a JSON
-file of metadata (command, hyperparameters, machine, threads) next to it.
+file of metadata (command, hyperparameters, machine, threads, commit) next to it.
 
 Example::
 
@@ -35,7 +35,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecEnvWrapper
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import load_hyperparams, machine_info, make_env, to_constructor_kwargs, write_csv
+from common import code_version, load_hyperparams, machine_info, make_env, to_constructor_kwargs, write_csv
 
 from sb3_fasttd3.common.distributed import is_main_process, launched_ranks
 from sb3_fasttd3.presets import CPU, CPU_N_ENVS
@@ -226,6 +226,7 @@ def main() -> None:
         "budget_seconds": args.budget_seconds,
         "timesteps_budget": timesteps,
         "machine": machine_info(),
+        "commit": code_version(),
     }
     if is_main_process():
         out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))

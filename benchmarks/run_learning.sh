@@ -196,10 +196,10 @@ reward_scales() {
 
 # FastTD3 (its shipped entry) beside SB3's TD3 (3 seeds) and SAC (1 seed) with RL Zoo's entries, 1200 s of training
 # each, the two runs of a pair side by side, each pinned to its own core; then each pair's ratio (pairs_table.py).
-# About 21 minutes a pair, 12 pairs.
-#   bash benchmarks/run_learning.sh sb3pairs [TASK...]
+# About 21 minutes a pair, 12 pairs; $PAIRS (peer:seed ...) runs some of each task's pairs, e.g. PAIRS="td3:0".
+#   [PAIRS="td3:0 td3:1 td3:2 sac:0"] bash benchmarks/run_learning.sh sb3pairs [TASK...]
 sb3_pairs() {
-    local tasks=("$@")
+    local tasks=("$@") pairs=(${PAIRS:-td3:0 td3:1 td3:2 sac:0})
     [ ${#tasks[@]} -gt 0 ] || tasks=(HalfCheetah-v5 Hopper-v5 Walker2d-v5)
     pair() {  # peer task seed
         taskset -c 0 python benchmarks/learning.py --algo fasttd3 --env "$2" --seed "$3" --budget-seconds 1200 \
@@ -209,8 +209,7 @@ sb3_pairs() {
         wait
     }
     for task in "${tasks[@]}"; do
-        for seed in 0 1 2; do pair td3 "$task" $seed; done
-        pair sac "$task" 0
+        for peer_seed in "${pairs[@]}"; do pair "${peer_seed%:*}" "$task" "${peer_seed#*:}"; done
     done
     python benchmarks/pairs_table.py
 }

@@ -288,6 +288,7 @@ def test_learning_benchmark_writes_its_csv_logs_and_model(tmp_path):
     assert (
         metadata["seed"] == 3
         and metadata["hyperparams"]["batch_size"] == "64"
+        and metadata["commit"] == load_benchmark("common").code_version()
         and metadata["final"] == {key: float(value) if "." in value else int(value) for key, value in rows[-1].items()}
     )
     with (logs / "progress.csv").open() as file:
@@ -307,6 +308,25 @@ def test_learning_benchmark_writes_its_csv_logs_and_model(tmp_path):
     assert [int(row[0]) for row in rows] == running_mean.abs().argsort(descending=True)[:2].tolist()
     assert float(rows[0][1]) == pytest.approx(running_mean[int(rows[0][0])].item(), abs=1e-3)
     assert "400 evaluation steps over 2 episodes" in listing.stdout  # Pendulum's episodes last 200 steps
+
+
+def test_code_version_names_the_commit_and_code_changes_but_not_results(tmp_path):
+    common = load_benchmark("common")
+    assert common.code_version(tmp_path) is None  # not a checkout
+    (tmp_path / "sb3_fasttd3").mkdir()
+    (tmp_path / "sb3_fasttd3" / "algo.py").write_text("x = 1\n")
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    (tmp_path / "benchmarks" / "results" / "run.csv").write_text("a\n")
+    git = ["git", "-C", str(tmp_path), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "add", "."], check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "c"], check=True)
+    head = subprocess.run([*git, "rev-parse", "--short", "HEAD"], check=True, capture_output=True, text=True)
+    assert common.code_version(tmp_path) == head.stdout.strip()
+    (tmp_path / "benchmarks" / "results" / "run.csv").write_text("a\n1\n")  # a lane writing its results
+    assert common.code_version(tmp_path) == head.stdout.strip()
+    (tmp_path / "sb3_fasttd3" / "algo.py").write_text("x = 2\n")
+    assert common.code_version(tmp_path) == head.stdout.strip() + "+changes"
 
 
 def test_learning_benchmark_evaluates_every_n_transitions(tmp_path):
