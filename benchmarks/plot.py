@@ -10,9 +10,10 @@ return at the largest ``--at`` point or else of the final return), and prints ma
   ``--threshold``), the best and final returns and the transitions;
 - across seeds, the time to each threshold: the interquartile mean (IQM) with its 95% stratified bootstrap
   interval, the median, the worst seed and how many seeds reached it;
-- with ``--at``, the return at those training wall-clocks across seeds: IQM [95% CI], median, worst seed;
-  with ``--at-transitions``, the same at those numbers of transitions (runs evaluated every N transitions,
-  ``learning.py --eval-every-transitions``).
+- with ``--at``, the return at those training wall-clocks across seeds: IQM [95% CI], median, worst seed,
+  and the worst seed's mean over its last 5 evaluations by the last point (a seed that got there and fell back
+  shows there); with ``--at-transitions``, the same at those numbers of transitions (runs evaluated every N
+  transitions, ``learning.py --eval-every-transitions``).
 
 The IQM and its intervals are rliable's (``aggregate_iqm``, ``get_interval_estimates``: a score matrix of
 (seeds, 1 task), resampled over seeds, percentile intervals, ``--reps`` resamples, the resampling generator
@@ -80,9 +81,11 @@ LABELS = {
     "fasttd3-defaults": "FastTD3, no entry (the CPU preset, fitted support)",
     "fasttd3-defaults-ls10k": "FastTD3, no entry, learning_starts=10000 (the preset's screening)",
     "fasttd3-shipped": "FastTD3, its entry (the defaults lane's harness)",
+    "fasttd3-defaults-midpoint": "FastTD3, no entry (the previous default)",
     "fasttd3-defaults-reward100": "FastTD3, no entry, training rewards x100",
     "fasttd3-defaults-reward0.01": "FastTD3, no entry, training rewards x0.01",
     "fasttd3-work": "FastTD3, its entry, evaluated every 10k transitions",
+    "fasttd3-screen-8x512": "FastTD3, its entry with 8 gradient steps of 512 (twice the updates per transition)",
     "fasttd3-vs-td3": "FastTD3, beside SB3 TD3 (same load)",
     "fasttd3-vs-sac": "FastTD3, beside SB3 SAC (same load)",
     "td3-paired": "SB3 TD3, beside FastTD3's defaults",
@@ -98,6 +101,7 @@ BOOTSTRAP_REPS = 5000
 PROFILE_REPS = 2000  # rliable's default for profiles
 LATE = 1.0  # seconds an evaluation may land after the wall-clock it was due at
 LATE_TRANSITIONS = 0.01  # share of a transitions count an evaluation may land after it (the vector step it ends)
+LAST_EVALUATIONS = 5  # the worst seed's mean over its last evaluations: whether the seeds that got there stayed
 # The IQM of resamples holding kept +inf values, capped so that the bootstrap percentiles stay defined (numpy's
 # interpolation between two infinities is nan); mapped back to +inf afterwards
 CAP = np.finfo(np.float64).max
@@ -174,6 +178,14 @@ def return_at(run: Run, point: float, x: str = "wall_clock_s") -> float:
     if not len(done):
         raise ValueError(f"the run has no evaluation by {point} ({x})")
     return float(run["eval_return_mean"][done[-1]])
+
+
+def last_evaluations_mean(run: Run, point: float, x: str = "wall_clock_s", count: int = LAST_EVALUATIONS) -> float:
+    """The mean return of the last ``count`` evaluations at or before ``point``: low for a seed that falls back."""
+    done = np.flatnonzero(run[x] <= point + lateness(point, x))
+    if not len(done):
+        raise ValueError(f"the run has no evaluation by {point} ({x})")
+    return float(run["eval_return_mean"][done[-count:]].mean())
 
 
 def returns_at(seeds: list[Run], point: float, x: str = "wall_clock_s") -> np.ndarray:
@@ -348,8 +360,9 @@ def returns_table(
     """
     One row per algorithm: the seeds, then at each training wall-clock in ``points`` (or each number of
     transitions, with ``x="transitions"``) the IQM of the return across seeds with its 95% stratified bootstrap
-    interval, the median and the worst seed, and last the return of each seed at the last point. Runs that
-    ended before a point are left out there, and counted.
+    interval, the median and the worst seed, then the mean of each seed's last ``LAST_EVALUATIONS`` evaluations by
+    the last point (the worst seed's, and the median), and last the return of each seed at the last point. Runs
+    that ended before a point are left out there, and counted.
     """
 
     def at(point: float) -> str:
@@ -358,6 +371,7 @@ def returns_table(
     header = [task, "seeds"]
     for point in points:
         header += [f"return at {at(point)}: IQM [95% CI]", "median", "worst seed"]
+    header.append(f"mean of the last {LAST_EVALUATIONS} evaluations by {at(points[-1])}: worst seed (median)")
     header.append(f"per seed at {at(points[-1])}")
     rows = []
     for algo, seeds in sorted(runs.items()):
@@ -374,6 +388,8 @@ def returns_table(
                 interval += f" ({len(returns)} of {len(seeds)} seeds: {left_out} ended before {at(point)})"
             cells += [interval, format_return(float(np.median(returns))), format_return(float(returns.min()))]
         last = points[-1]
+        means = [last_evaluations_mean(run, last, x) for run in seeds if trained_for(run, last, x)]
+        cells.append(f"{format_return(min(means))} ({format_return(float(np.median(means)))})" if means else "")
         cells.append(
             "; ".join(
                 format_return(return_at(run, last, x)) if trained_for(run, last, x) else f"ended at {at(run[x][-1])}"

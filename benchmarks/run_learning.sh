@@ -5,7 +5,7 @@
 #   bash benchmarks/run_learning.sh lane1      # one lane
 #   bash benchmarks/run_learning.sh fastsac    # FastSAC against FastTD3 (about 50 minutes)
 #   bash benchmarks/run_learning.sh simbav2    # SimbaV2 against the MLP, with the soak run (about 40 minutes)
-#   bash benchmarks/run_learning.sh defaults | shipped | rewardscale | sb3pairs | work    # the lanes named below
+#   bash benchmarks/run_learning.sh defaults | shipped | rewardscale | sb3pairs | work | screen   # the lanes named below
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -190,7 +190,7 @@ reward_scales() {
         core=1
     done
     wait
-    python benchmarks/plot.py --tasks "$task" --lanes fasttd3-defaults fasttd3-defaults-reward100 fasttd3-defaults-reward0.01 \
+    python benchmarks/plot.py --tasks "$task" --lanes fasttd3-defaults-midpoint fasttd3-defaults-reward100 fasttd3-defaults-reward0.01 \
         --name rewardscale --at 180 300
 }
 
@@ -213,15 +213,19 @@ sb3_pairs() {
     done
     python benchmarks/pairs_table.py
 }
+# task seed: whether the work lane's run has finished (its JSON has the final row)
+work_done() { grep -qs '"final"' "benchmarks/results/$1/fasttd3-work_seed$2.json"; }
 # The shipped entries per unit of work: evaluations every 10k transitions (10 deterministic episodes), HalfCheetah
 # 8 seeds to 150k transitions, Hopper and Walker2d 5 seeds and Ant and Humanoid 2 seeds to 200k, two runs side by
-# side, each pinned to its own core, as results/<task>/fasttd3-work_seed<N>.csv.
+# side, each pinned to its own core, as results/<task>/fasttd3-work_seed<N>.csv (a run that has finished, e.g. in
+# the screen lane, is not run again).
 #   bash benchmarks/run_learning.sh work
 per_unit_of_work() {
     local runs=()
-    for seed in 0 1 2 3 4 5 6 7; do runs+=("HalfCheetah-v5 $seed 150000"); done
-    for task in Hopper-v5 Walker2d-v5; do for seed in 0 1 2 3 4; do runs+=("$task $seed 200000"); done; done
-    for task in Ant-v5 Humanoid-v5; do for seed in 0 1; do runs+=("$task $seed 200000"); done; done
+    todo() { work_done "$1" "$2" || runs+=("$1 $2 $3"); }  # task seed transitions
+    for seed in 0 1 2 3 4 5 6 7; do todo HalfCheetah-v5 $seed 150000; done
+    for task in Hopper-v5 Walker2d-v5; do for seed in 0 1 2 3 4; do todo $task $seed 200000; done; done
+    for task in Ant-v5 Humanoid-v5; do for seed in 0 1; do todo $task $seed 200000; done; done
     for ((i = 0; i < ${#runs[@]}; i += 2)); do
         for core in 0 1; do
             [ -n "${runs[i + core]:-}" ] || continue
@@ -236,6 +240,39 @@ per_unit_of_work() {
         --name work
 }
 
+# Screening a change to the shipped entry (issue 32's rule: kept only if it raises the worst seeds without lowering the
+# median): the entry (as the work lane's fasttd3-work_seed<N>, reused there) beside the entry with key=value... (as
+# fasttd3-screen-<label>_seed<N>), two runs side by side, each pinned to its own core, evaluations every 10k
+# transitions to 200k, with the train/ diagnostics in results/<task>/diagnostics/. Seeds: $SEEDS, or 0 1; an entry
+# run that has finished is not run again.
+#   [SEEDS="0 1"] bash benchmarks/run_learning.sh screen LABEL TASK key=value...
+screen_candidate() {
+    local label=$1 task=$2 seeds=(${SEEDS:-0 1}) runs=()
+    shift 2
+    one() {  # core name seed [key=value...]
+        local core=$1 name=$2 seed=$3
+        shift 3
+        taskset -c "$core" python benchmarks/learning.py --algo fasttd3 --env "$task" --seed "$seed" --timesteps 200000 \
+            --budget-seconds 1000000 --eval-every-transitions 10000 --threads 1 \
+            --out "benchmarks/results/$task/fasttd3-${name}_seed$seed.csv" \
+            --log-dir "benchmarks/results/$task/diagnostics/${name}_seed$seed" ${1:+--set "$@"}
+    }
+    for seed in "${seeds[@]}"; do
+        work_done "$task" "$seed" || runs+=("work $seed")
+        runs+=("screen-$label $seed")
+    done
+    for ((i = 0; i < ${#runs[@]}; i += 2)); do
+        for core in 0 1; do
+            [ -n "${runs[i + core]:-}" ] || continue
+            read -r name seed <<< "${runs[i + core]}"
+            if [ "$name" = work ]; then one $core work "$seed" & else one $core "$name" "$seed" "$@" & fi
+        done
+        wait
+    done
+    python benchmarks/plot.py --tasks "$task" --lanes fasttd3-work "fasttd3-screen-$label" --name "screen-$label" \
+        --at-transitions 100000 150000 200000
+}
+
 case "${1:-all}" in
     lane1) lane1 ;;
     lane2) lane2 ;;
@@ -247,6 +284,7 @@ case "${1:-all}" in
     rewardscale) shift; reward_scales "$@"; exit ;;
     sb3pairs) shift; sb3_pairs "$@"; exit ;;
     work) per_unit_of_work; exit ;;
+    screen) shift; screen_candidate "$@"; exit ;;
     all) lane1 & lane2 & wait; fastsac_against_fasttd3; simbav2_against_mlp ;;
 esac
 # The tables and plots of benchmarks/README.md: the Learning section's, then each comparison's own

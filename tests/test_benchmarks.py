@@ -196,6 +196,7 @@ def test_returns_table_per_unit_of_work():
     # At 1000: both seeds (1000 and 500); at 2000: the first only, the second ended at 1,000 transitions
     assert cells[2].startswith("750 [") and cells[3:5] == ["750", "500"]
     assert cells[5].startswith("2000 [2000, 2000] (1 of 2 seeds: 1 ended before 2,000 transitions)")
+    assert cells[-2] == "1000 (1000)"  # the mean of 0, 1000 and 2000: the seed that trained 2000 transitions only
     assert cells[-1] == "2000; ended at 1,000 transitions"
 
 
@@ -213,6 +214,17 @@ def test_return_at_is_the_last_evaluation_at_or_before():
         plot.return_at(run([0, 1]), -30.0)
 
 
+def test_last_evaluations_mean_is_over_the_last_five_by_the_point():
+    # Reached 3000, then fell back: the return at the point hides the fall, the mean of the last five does not
+    fell = run([0, 1000, 3000, 3000, 200, 3000, 3000, 9999])
+    assert plot.return_at(fell, 360.0) == 3000.0
+    assert plot.last_evaluations_mean(fell, 360.0) == pytest.approx((3000 + 3000 + 200 + 3000 + 3000) / 5)
+    assert plot.last_evaluations_mean(fell, 120.0) == pytest.approx((0 + 1000 + 3000) / 3)  # fewer than five yet
+    stayed = run([0, 3000, 3000, 3000, 3000, 3000, 3000])
+    rows = table_rows(plot.returns_table("Hopper-v5", {"fasttd3": [fell, stayed]}, [360], REPS))
+    assert rows[0][-2] == "2440 (2720)"  # worst seed 2440, median of 2440 and 3000
+
+
 def test_returns_table_across_points():
     seeds = [run([0, 1000, 2500, 4000]), run([0, 50, 100]), run([0, 900, 1800, 2700]), run([0, 5000])]
     rows = table_rows(plot.returns_table("Hopper-v5", {"fasttd3": seeds}, [60, 120, 240], REPS))
@@ -225,7 +237,8 @@ def test_returns_table_across_points():
     assert row[6:8] == ["1800", "100"]
     # At 240 s no run trained that long
     assert row[8:11] == ["no run trained 240 s", "", ""]
-    assert row[11] == "ended at 180 s; ended at 120 s; ended at 180 s; ended at 60 s"
+    assert row[11] == ""  # no run trained 240 s: no last evaluations to average
+    assert row[12] == "ended at 180 s; ended at 120 s; ended at 180 s; ended at 60 s"
 
 
 def write_run(folder: Path, lane: str, seed: int, returns: list[float]) -> None:
