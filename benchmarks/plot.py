@@ -85,7 +85,7 @@ LABELS = {
     "fasttd3-defaults-reward100": "FastTD3, no entry, training rewards x100",
     "fasttd3-defaults-reward0.01": "FastTD3, no entry, training rewards x0.01",
     "fasttd3-work": "FastTD3, its entry",
-    "fasttd3-screen-8x512": "FastTD3, its entry with 8 steps of 512",
+    "fasttd3-screen-4x1024": "FastTD3, its previous entry (4 steps of 1024)",
     "fasttd3-vs-td3": "FastTD3, beside SB3 TD3 (same load)",
     "fasttd3-vs-sac": "FastTD3, beside SB3 SAC (same load)",
     "td3-paired": "SB3 TD3, beside FastTD3's defaults",

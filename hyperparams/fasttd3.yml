@@ -13,13 +13,15 @@ Pendulum-v1:
   v_max: 0.0
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], qf=[256, 256]))"
 
-# The MuJoCo v5 setting: 32 envs, 4 gradient steps of 1024 per vector step (benchmarks/README.md, "Learning on MuJoCo")
+# The MuJoCo v5 setting: 32 envs, 8 gradient steps of 512 per vector step, one update per 4 transitions; the tasks not
+# screened with it yet keep 4 steps of 1024, the same samples in half the updates (benchmarks/README.md, "Learning on
+# MuJoCo" and "Hopper and Walker2d past the plateau")
 Hopper-v5: &mujoco-cpu
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
   n_envs: 32
-  gradient_steps: 4
-  batch_size: 1024
+  gradient_steps: 8
+  batch_size: 512
   v_min: -100.0
   v_max: 500.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))"
@@ -27,6 +29,8 @@ Hopper-v5: &mujoco-cpu
 # 10000 random transitions first: fewer seeds flip onto their backs (benchmarks/README.md, "Learning across seeds")
 HalfCheetah-v5:
   <<: *mujoco-cpu
+  gradient_steps: 4
+  batch_size: 1024
   learning_starts: 10000
   v_min: -250.0
   v_max: 1250.0
@@ -40,6 +44,8 @@ Walker2d-v5:
 # benchmarks/README.md, "Learning on MuJoCo"
 Ant-v5:
   <<: *mujoco-cpu
+  gradient_steps: 4
+  batch_size: 1024
   v_min: -250.0
   v_max: 800.0
 
@@ -67,6 +73,8 @@ HumanoidStandup-v5:
 # EnvPool backend (pip install 'sb3-fasttd3[envpool]', --env envpool/<task>): the gymnasium entries' settings
 envpool/HalfCheetah-v5:
   <<: *mujoco-cpu
+  gradient_steps: 4
+  batch_size: 1024
   learning_starts: 10000
   v_min: -250.0
   v_max: 1250.0
