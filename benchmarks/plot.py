@@ -172,20 +172,22 @@ def trained_for(run: Run, point: float, x: str = "wall_clock_s") -> bool:
     return bool(run[x][-1] >= point - lateness(point, x))
 
 
+def returns_by(run: Run, point: float, x: str = "wall_clock_s") -> np.ndarray:
+    """The returns of the evaluations at or before ``point`` of training wall-clock, or of transitions, in order."""
+    returns = run["eval_return_mean"][run[x] <= point + lateness(point, x)]
+    if not len(returns):
+        raise ValueError(f"the run has no evaluation by {point} ({x})")
+    return returns
+
+
 def return_at(run: Run, point: float, x: str = "wall_clock_s") -> float:
     """The last evaluation at or before ``point`` of training wall-clock, or of transitions (the return at that budget)."""
-    done = np.flatnonzero(run[x] <= point + lateness(point, x))
-    if not len(done):
-        raise ValueError(f"the run has no evaluation by {point} ({x})")
-    return float(run["eval_return_mean"][done[-1]])
+    return float(returns_by(run, point, x)[-1])
 
 
 def last_evaluations_mean(run: Run, point: float, x: str = "wall_clock_s", count: int = LAST_EVALUATIONS) -> float:
     """The mean return of the last ``count`` evaluations at or before ``point``: low for a seed that falls back."""
-    done = np.flatnonzero(run[x] <= point + lateness(point, x))
-    if not len(done):
-        raise ValueError(f"the run has no evaluation by {point} ({x})")
-    return float(run["eval_return_mean"][done[-count:]].mean())
+    return float(returns_by(run, point, x)[-count:].mean())
 
 
 def returns_at(seeds: list[Run], point: float, x: str = "wall_clock_s") -> np.ndarray:
