@@ -33,16 +33,21 @@ CEILINGS = {"InvertedPendulum-v5": 1000.0, "InvertedDoublePendulum-v5": 9300.0}
 ENTRY_SHARE_TARGET = 0.8
 
 
-def last_row_within(path: Path, seconds: float) -> dict[str, float] | None:
-    """:return: The run's last evaluation at or before ``seconds`` of training (None without the file, or for a run that
-    did not reach ``seconds``)."""
+def rows_within(path: Path, seconds: float) -> list[dict[str, float]] | None:
+    """:return: The run's evaluations at or before ``seconds`` of training, oldest first (None without the file, or
+    for a run that did not reach ``seconds``)."""
     if not path.exists():
         return None
     with open(path) as file:
         rows = [{key: float(value) for key, value in row.items()} for row in csv.DictReader(file)]
     if not rows or rows[-1]["wall_clock_s"] < seconds - 1.0:
         return None  # a run still going, or stopped before the budget
-    rows = [row for row in rows if row["wall_clock_s"] <= seconds + 1.0]
+    return [row for row in rows if row["wall_clock_s"] <= seconds + 1.0] or None
+
+
+def last_row_within(path: Path, seconds: float) -> dict[str, float] | None:
+    """:return: The run's last evaluation at or before ``seconds`` of training (None as for :func:`rows_within`)."""
+    rows = rows_within(path, seconds)
     return rows[-1] if rows else None
 
 

@@ -5,10 +5,11 @@ _seed<N>.csv`` and ``<peer>-vs-fasttd3_seed<N>.csv``, the two written side by si
 to its own core with one torch thread. A pair is compared only within itself (the two runs shared the machine's
 load): per pair, each run's last evaluation at the budget with the transitions and gradient updates behind it,
 FastTD3's return over the peer's, and whether that ratio meets the target (1.5x by default). A peer at or below 0
-has no ratio: the pair meets the target when FastTD3's return is above 0. The processor comes from the runs'
-metadata.
+has no ratio: the pair meets the target when FastTD3's return is above 0. Since one evaluation can swing (a peer
+between 45 and 2,600 over its last 300 s), each pair also gives the ratio of the two runs' means over their last
+five evaluations (``--last``), which the verdict does not use. The processor comes from the runs' metadata.
 
-    python benchmarks/pairs_table.py [--at SECONDS] [--target RATIO]
+    python benchmarks/pairs_table.py [--at SECONDS] [--target RATIO] [--last N]
 """
 
 import argparse
@@ -17,7 +18,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from defaults_table import last_row_within
+from defaults_table import rows_within
 
 RESULTS = Path(__file__).parent / "results"
 TASKS = ["HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"]
@@ -29,27 +30,38 @@ def pair_ratio(ours: float, theirs: float) -> float | None:
     return ours / theirs if theirs > 0 else None
 
 
+def last_evaluations_mean(rows: list[dict[str, float]], count: int) -> float:
+    """:return: The mean return of the last ``count`` evaluations of ``rows`` (all of them when there are fewer)."""
+    returns = [row["eval_return_mean"] for row in rows[-count:]]
+    return sum(returns) / len(returns)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--at", type=float, default=1200.0, help="training seconds at which the pairs are compared")
     parser.add_argument("--target", type=float, default=1.5, help="the ratio FastTD3 must reach in every pair")
+    parser.add_argument("--last", type=int, default=5, help="evaluations in the means of the second ratio")
     parser.add_argument("--results", type=Path, default=RESULTS)
     args = parser.parse_args()
     print(
         f"| task | peer | seed | FastTD3 at {args.at:.0f} s | transitions | updates | peer | transitions | updates "
-        f"| ratio | >= {args.target:g}x |"
+        f"| ratio | >= {args.target:g}x | ratio of the last {args.last} evaluations' means |"
     )
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|")
     met, compared, processors = 0, 0, set()
     for task in TASKS:
         for peer, peer_name in PEERS.items():
             for path in sorted((args.results / task).glob(f"fasttd3-vs-{peer}_seed*.csv")):
                 seed = path.stem.rsplit("_seed", 1)[1]
-                ours = last_row_within(path, args.at)
-                theirs = last_row_within(args.results / task / f"{peer}-vs-fasttd3_seed{seed}.csv", args.at)
-                if ours is None or theirs is None:
-                    print(f"| {task} | {peer_name} | {seed} | not run to {args.at:.0f} s | | | | | | | |")
+                our_rows = rows_within(path, args.at)
+                their_rows = rows_within(args.results / task / f"{peer}-vs-fasttd3_seed{seed}.csv", args.at)
+                if our_rows is None or their_rows is None:
+                    print(f"| {task} | {peer_name} | {seed} | not run to {args.at:.0f} s | | | | | | | | |")
                     continue
+                ours, theirs = our_rows[-1], their_rows[-1]
+                late_ratio = pair_ratio(
+                    last_evaluations_mean(our_rows, args.last), last_evaluations_mean(their_rows, args.last)
+                )
                 processors.add(json.loads(path.with_suffix(".json").read_text())["machine"]["cpu"])
                 ratio = pair_ratio(ours["eval_return_mean"], theirs["eval_return_mean"])
                 meets = ours["eval_return_mean"] > 0 if ratio is None else ratio >= args.target
@@ -59,7 +71,7 @@ def main() -> None:
                     f"| {task} | {peer_name} | {seed} | {ours['eval_return_mean']:.0f} | {ours['transitions']:.0f} "
                     f"| {ours['gradient_steps']:.0f} | {theirs['eval_return_mean']:.0f} | {theirs['transitions']:.0f} "
                     f"| {theirs['gradient_steps']:.0f} | {'n/a' if ratio is None else f'{ratio:.2f}'} "
-                    f"| {'yes' if meets else 'no'} |"
+                    f"| {'yes' if meets else 'no'} | {'n/a' if late_ratio is None else f'{late_ratio:.2f}'} |"
                 )
     print(f"\nFastTD3 reaches {args.target:g}x its peer in {met} of {compared} pairs; processor: {', '.join(processors)}")
 

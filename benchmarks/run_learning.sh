@@ -21,6 +21,29 @@ variant() {  # label env seed budget-seconds eval-every key=value...: FastTD3 wi
         --threads 1 --set "$@" --out "benchmarks/results/$env/fasttd3-${label}_seed$seed.csv"
 }
 
+# command run...: each run (a string of words) as `command CORE WORD...`, two at a time side by side, the first of a
+# pair pinned to core 0 and the second to core 1
+side_by_side() {
+    local command=$1 runs=("${@:2}") i core
+    for ((i = 0; i < ${#runs[@]}; i += 2)); do
+        for core in 0 1; do
+            [ -n "${runs[i + core]:-}" ] || continue
+            # unquoted: a run's words are its arguments
+            $command $core ${runs[i + core]} &
+        done
+        wait
+    done
+}
+
+# core task seed transitions label [learning.py option...]: FastTD3's entry to `transitions`, evaluated every 10k
+# transitions (10 deterministic episodes), pinned to `core` with one thread, as results/<task>/fasttd3-<label>_seed<N>
+to_transitions() {
+    local core=$1 task=$2 seed=$3 transitions=$4 label=$5
+    taskset -c "$core" python benchmarks/learning.py --algo fasttd3 --env "$task" --seed "$seed" --timesteps "$transitions" \
+        --budget-seconds 1000000 --eval-every-transitions 10000 --threads 1 \
+        --out "benchmarks/results/$task/fasttd3-${label}_seed$seed.csv" "${@:6}"
+}
+
 # env seed budget-seconds eval-every: the previous MuJoCo setting, 2 gradient steps of 2048
 previous() { variant 2x2048 "$1" "$2" "$3" "$4" gradient_steps=2 batch_size=2048; }
 # env seed budget-seconds: 8 envs with 2 gradient steps of 512 (tried, not adopted)
@@ -166,15 +189,11 @@ defaults_against_td3() {
 shipped_entries() {
     local tasks=("$@")
     [ ${#tasks[@]} -gt 0 ] || tasks=(Hopper-v5 Walker2d-v5 HalfCheetah-v5 Ant-v5 Humanoid-v5 HumanoidStandup-v5)
-    for ((i = 0; i < ${#tasks[@]}; i += 2)); do
-        for core in 0 1; do
-            local task=${tasks[i + core]:-}
-            [ -n "$task" ] || continue
-            taskset -c $core python benchmarks/learning.py --algo fasttd3 --env "$task" --seed 0 --budget-seconds 600 \
-                --eval-every 60 --threads 1 --out "benchmarks/results/$task/fasttd3-shipped_seed0.csv" &
-        done
-        wait
-    done
+    entry() {  # core task
+        taskset -c "$1" python benchmarks/learning.py --algo fasttd3 --env "$2" --seed 0 --budget-seconds 600 \
+            --eval-every 60 --threads 1 --out "benchmarks/results/$2/fasttd3-shipped_seed0.csv"
+    }
+    side_by_side entry "${tasks[@]}"
     python benchmarks/defaults_table.py
 }
 # FastTD3's defaults (as in the defaults lane) on a task whose training rewards are multiplied by 100 and by 0.01,
@@ -218,24 +237,19 @@ work_done() { grep -qs '"final"' "benchmarks/results/$1/fasttd3-work_seed$2.json
 # The shipped entries per unit of work: evaluations every 10k transitions (10 deterministic episodes), HalfCheetah
 # 8 seeds to 150k transitions, Hopper and Walker2d 5 seeds and Ant and Humanoid 2 seeds to 200k, two runs side by
 # side, each pinned to its own core, as results/<task>/fasttd3-work_seed<N>.csv (a run that has finished, e.g. in
-# the screen lane, is not run again).
-#   bash benchmarks/run_learning.sh work
+# the screen lane, is not run again). Tasks: the arguments, or all five.
+#   bash benchmarks/run_learning.sh work [TASK...]
 per_unit_of_work() {
-    local runs=()
-    todo() { work_done "$1" "$2" || runs+=("$1 $2 $3"); }  # task seed transitions
+    local tasks=" $* " runs=()
+    todo() {  # task seed transitions
+        [ "$tasks" = "  " ] || [[ $tasks == *" $1 "* ]] || return 0
+        work_done "$1" "$2" || runs+=("$1 $2 $3")
+    }
     for seed in 0 1 2 3 4 5 6 7; do todo HalfCheetah-v5 $seed 150000; done
     for task in Hopper-v5 Walker2d-v5; do for seed in 0 1 2 3 4; do todo $task $seed 200000; done; done
     for task in Ant-v5 Humanoid-v5; do for seed in 0 1; do todo $task $seed 200000; done; done
-    for ((i = 0; i < ${#runs[@]}; i += 2)); do
-        for core in 0 1; do
-            [ -n "${runs[i + core]:-}" ] || continue
-            read -r task seed transitions <<< "${runs[i + core]}"
-            taskset -c $core python benchmarks/learning.py --algo fasttd3 --env "$task" --seed "$seed" \
-                --timesteps "$transitions" --budget-seconds 1000000 --eval-every-transitions 10000 --threads 1 \
-                --out "benchmarks/results/$task/fasttd3-work_seed$seed.csv" &
-        done
-        wait
-    done
+    work() { to_transitions "$1" "$2" "$3" "$4" work; }  # core task seed transitions
+    side_by_side work "${runs[@]}"
     python benchmarks/plot.py --tasks HalfCheetah-v5 Hopper-v5 Walker2d-v5 Ant-v5 Humanoid-v5 --lanes fasttd3-work \
         --name work
 }
@@ -247,28 +261,18 @@ per_unit_of_work() {
 # run that has finished is not run again.
 #   [SEEDS="0 1"] bash benchmarks/run_learning.sh screen LABEL TASK key=value...
 screen_candidate() {
-    local label=$1 task=$2 seeds=(${SEEDS:-0 1}) runs=()
-    shift 2
-    one() {  # core name seed [key=value...]
-        local core=$1 name=$2 seed=$3
-        shift 3
-        taskset -c "$core" python benchmarks/learning.py --algo fasttd3 --env "$task" --seed "$seed" --timesteps 200000 \
-            --budget-seconds 1000000 --eval-every-transitions 10000 --threads 1 \
-            --out "benchmarks/results/$task/fasttd3-${name}_seed$seed.csv" \
-            --log-dir "benchmarks/results/$task/diagnostics/${name}_seed$seed" ${1:+--set "$@"}
+    local label=$1 task=$2 seeds=(${SEEDS:-0 1}) settings=("${@:3}") runs=()
+    one() {  # core label seed: the entry (work) or the candidate, with its train/ diagnostics
+        local settings_of_run=()
+        [ "$2" = work ] || settings_of_run=("${settings[@]}")
+        to_transitions "$1" "$task" "$3" 200000 "$2" --log-dir "benchmarks/results/$task/diagnostics/$2_seed$3" \
+            ${settings_of_run[0]:+--set "${settings_of_run[@]}"}
     }
     for seed in "${seeds[@]}"; do
         work_done "$task" "$seed" || runs+=("work $seed")
         runs+=("screen-$label $seed")
     done
-    for ((i = 0; i < ${#runs[@]}; i += 2)); do
-        for core in 0 1; do
-            [ -n "${runs[i + core]:-}" ] || continue
-            read -r name seed <<< "${runs[i + core]}"
-            if [ "$name" = work ]; then one $core work "$seed" & else one $core "$name" "$seed" "$@" & fi
-        done
-        wait
-    done
+    side_by_side one "${runs[@]}"
     python benchmarks/plot.py --tasks "$task" --lanes fasttd3-work "fasttd3-screen-$label" --name "screen-$label" \
         --at-transitions 100000 150000 200000
 }
@@ -283,7 +287,7 @@ case "${1:-all}" in
     shipped) shift; shipped_entries "$@"; exit ;;
     rewardscale) shift; reward_scales "$@"; exit ;;
     sb3pairs) shift; sb3_pairs "$@"; exit ;;
-    work) per_unit_of_work; exit ;;
+    work) shift; per_unit_of_work "$@"; exit ;;
     screen) shift; screen_candidate "$@"; exit ;;
     all) lane1 & lane2 & wait; fastsac_against_fasttd3; simbav2_against_mlp ;;
 esac

@@ -409,10 +409,13 @@ def test_pairs_table_compares_each_pair_within_itself(tmp_path, monkeypatch, cap
         (tmp_path / task / f"{lane}_seed{seed}.csv").write_text("\n".join(lines) + "\n")
         (tmp_path / task / f"{lane}_seed{seed}.json").write_text(json.dumps({"machine": {"cpu": "Test CPU"}}))
 
-    # Hopper, TD3 seed 0: 3000 against 1500 at 1200 s (2x, met); seed 1: 2000 against 1600 (1.25x, not met)
+    # Hopper, TD3 seed 0: 3000 against 1500 at 1200 s (2x, met), the means of the evaluations up to 1200 s 2000 and
+    # 1500 (1.33x); seed 1: 2000 against 1600 (1.25x, not met), the means of the last five 1200 (the first of six,
+    # 9000, left out) and 1600 (0.75x)
     write("Hopper-v5", "fasttd3-vs-td3", 0, [(600.0, 1000.0), (1200.0, 3000.0), (1300.0, 9999.0)])
     write("Hopper-v5", "td3-vs-fasttd3", 0, [(1200.5, 1500.0)])
-    write("Hopper-v5", "fasttd3-vs-td3", 1, [(1200.0, 2000.0)])
+    early = [(100.0, 9000.0), *((seconds, 1000.0) for seconds in (200.0, 400.0, 600.0, 800.0))]
+    write("Hopper-v5", "fasttd3-vs-td3", 1, [*early, (1200.0, 2000.0)])
     write("Hopper-v5", "td3-vs-fasttd3", 1, [(1200.0, 1600.0)])
     # Walker2d, SAC seed 0: the peer below 0 has no ratio; FastTD3 above 0 meets the target
     write("Walker2d-v5", "fasttd3-vs-sac", 0, [(1200.0, 300.0)])
@@ -423,9 +426,9 @@ def test_pairs_table_compares_each_pair_within_itself(tmp_path, monkeypatch, cap
     monkeypatch.setattr(sys, "argv", ["pairs_table.py", "--results", str(tmp_path)])
     table.main()
     printed = capsys.readouterr().out
-    assert "| Hopper-v5 | SB3 TD3 | 0 | 3000 | 120000 | 12000 | 1500 | 120050 | 12005 | 2.00 | yes |" in printed
-    assert "| Hopper-v5 | SB3 TD3 | 1 | 2000 | 120000 | 12000 | 1600 | 120000 | 12000 | 1.25 | no |" in printed
-    assert "| Walker2d-v5 | SB3 SAC | 0 | 300 |" in printed and "| -5 | 120000 | 12000 | n/a | yes |" in printed
+    assert "| Hopper-v5 | SB3 TD3 | 0 | 3000 | 120000 | 12000 | 1500 | 120050 | 12005 | 2.00 | yes | 1.33 |" in printed
+    assert "| Hopper-v5 | SB3 TD3 | 1 | 2000 | 120000 | 12000 | 1600 | 120000 | 12000 | 1.25 | no | 0.75 |" in printed
+    assert "| Walker2d-v5 | SB3 SAC | 0 | 300 |" in printed and "| -5 | 120000 | 12000 | n/a | yes | n/a |" in printed
     assert "| HalfCheetah-v5 | SB3 TD3 | 0 | not run to 1200 s |" in printed
     assert "reaches 1.5x its peer in 2 of 3 pairs; processor: Test CPU" in printed
 
