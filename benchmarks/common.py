@@ -1,6 +1,8 @@
 """Shared helpers of the benchmarks: machine description and hyperparameters from zoo-format files."""
 
 import csv
+import importlib.metadata
+import json
 import os
 import platform
 import subprocess
@@ -42,7 +44,40 @@ def machine_info() -> dict[str, Any]:
         "cuda": th.cuda.get_device_name() if th.cuda.is_available() else None,
         "python": platform.python_version(),
         "sb3_fasttd3": sb3_fasttd3.__version__,
+        # The simulator's: MuJoCo 3.17 and 4.2 step Ant apart in the 8th digit, which a few hundred steps make a
+        # different trajectory (HalfCheetah's too)
+        **{package: installed_version(package) for package in ("mujoco", "gymnasium")},
     }
+
+
+def installed_version(package: str) -> str | None:
+    """:return: The installed version of ``package``, or None where it is not installed."""
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+#: The processors of the runs recorded before the metadata said whether a processor has bf16 units
+#: (benchmarks/README.md, "Machines")
+KNOWN_PROCESSORS = {
+    "Intel(R) Xeon(R) Processor": "Intel Xeon, AMX (bf16 units)",
+    "Intel(R) Xeon(R) Processor @ 2.00GHz": "Intel Xeon, AVX-512 (no bf16 units)",
+    "AMD EPYC": "AMD EPYC, AVX2 (no bf16 units)",
+}
+
+
+def processor(metadata_path: Path) -> str:
+    """:return: The processor a run's metadata (``learning.py``'s JSON) names: its model, its vector instructions
+    where recorded (one model name has covered an AVX2 and an AVX512-BF16 processor) and whether it has bf16 units."""
+    if not metadata_path.exists():
+        return "unknown"
+    machine = json.loads(metadata_path.read_text()).get("machine", {})
+    cpu = machine.get("cpu", "unknown")
+    if "bf16_units" not in machine:
+        return KNOWN_PROCESSORS.get(cpu, cpu)
+    capability = f", {machine['cpu_capability']}" if machine.get("cpu_capability") else ""
+    return f"{cpu}{capability} ({'bf16 units' if machine['bf16_units'] else 'no bf16 units'})"
 
 
 def code_version(repo: Path = Path(__file__).parent.parent) -> str | None:

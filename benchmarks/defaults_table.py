@@ -5,22 +5,22 @@ Reads the runs of ``bash benchmarks/run_learning.sh defaults`` (``results/<task>
 each run's last evaluation at the budget with the transitions and gradient updates behind it, their ratio and the
 verdict. A task both solve (a return at its ceiling) is a tie, which does not count as beaten. Where the task has a
 shipped entry and ``bash benchmarks/run_learning.sh shipped`` has run it (``fasttd3-shipped_seed0.csv``), the
-defaults' return is also given as a share of the entry's at the same budget (the target: at least 80%). The
-processor comes from the runs' metadata. ``--ours``, ``--theirs`` and ``--entry`` name other lanes to compare (each
-a list: per task, the first lane with a run), e.g. a candidate's runs beside the TD3 runs made with them where there
-are some, and the earlier ones elsewhere; a FastTD3 row from a lane other than the first names its lane.
+defaults' return is also given as a share of the entry's at the same budget (the target: at least 80%). Each row
+names the processor of its pair (from the FastTD3 run's metadata). ``--ours``, ``--theirs`` and ``--entry`` name
+other lanes to compare (each a list: per task, the first lane with a run), e.g. a candidate's runs beside the TD3
+runs made with them where there are some, and the earlier ones elsewhere; a FastTD3 row from a lane other than the
+first names its lane.
 
     python benchmarks/defaults_table.py [--at SECONDS] [--seed N] [--ours LANE...] [--theirs LANE...] [--entry LANE...]
 """
 
 import argparse
 import csv
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import format_return
+from common import format_return, processor
 
 RESULTS = Path(__file__).parent / "results"
 TASKS = [
@@ -86,26 +86,26 @@ def main() -> None:
     runs = "defaults" if args.ours[0] == parser.get_default("ours")[0] else args.ours[0]
     print(
         f"| task | FastTD3 {runs} at {args.at:.0f} s | transitions | updates | SB3 TD3 | transitions | updates "
-        f"| ratio | verdict | shipped entry | {runs} / entry |"
+        f"| ratio | verdict | shipped entry | {runs} / entry | processor |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|")
-    beaten, compared, processors = 0, 0, set()
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---|")
+    beaten, compared, processors = 0, 0, {}
     entries_reached, entries_compared = 0, 0
     for task in TASKS:
         ours, ours_path = first_run(RESULTS / task, args.ours, seed, args.at)
         theirs, _ = first_run(RESULTS / task, args.theirs, seed, args.at)
         if ours is None or theirs is None:
-            print(f"| {task} | not run | | | | | | | | | |")
+            print(f"| {task} | not run | | | | | | | | | | |")
             continue
         lane = ours_path.name.rsplit("_", 1)[0]
         row_name = task if lane == args.ours[0] else f"{task} ({lane})"
-        metadata = json.loads(ours_path.with_suffix(".json").read_text())
-        processors.add(metadata["machine"]["cpu"])
+        run_processor = processor(ours_path.with_suffix(".json"))
+        processors[run_processor] = None
         compared += 1
         outcome = verdict(task, ours["eval_return_mean"], theirs["eval_return_mean"])
         beaten += outcome == "beats"
         entry, _ = first_run(RESULTS / task, args.entry, seed, args.at)
-        entry_cells = "| |"
+        entry_cells = "| | |"
         if entry is not None:
             share = ours["eval_return_mean"] / entry["eval_return_mean"] if entry["eval_return_mean"] > 0 else float("nan")
             entries_compared += 1
@@ -115,9 +115,10 @@ def main() -> None:
             f"| {row_name} | {format_return(ours['eval_return_mean'])} "
             f"| {ours['transitions']:.0f} | {ours['gradient_steps']:.0f} "
             f"| {format_return(theirs['eval_return_mean'])} | {theirs['transitions']:.0f} | {theirs['gradient_steps']:.0f} "
-            f"| {format_ratio(ours['eval_return_mean'], theirs['eval_return_mean'])} | {outcome} {entry_cells}"
+            f"| {format_ratio(ours['eval_return_mean'], theirs['eval_return_mean'])} | {outcome} {entry_cells} "
+            f"{run_processor} |"
         )
-    print(f"\nFastTD3 ({runs}) beats SB3 TD3 on {beaten} of {compared} tasks run; processor: {', '.join(processors)}")
+    print(f"\nFastTD3 ({runs}) beats SB3 TD3 on {beaten} of {compared} tasks run; processors: {'; '.join(processors)}")
     if entries_compared:
         print(
             f"It reaches {100 * ENTRY_SHARE_TARGET:.0f}% of its shipped entry's return on {entries_reached} of the "

@@ -7,17 +7,18 @@ load): per pair, each run's last evaluation at the budget with the transitions a
 FastTD3's return over the peer's, and whether that ratio meets the target (1.5x by default). A peer at or below 0
 has no ratio: the pair meets the target when FastTD3's return is above 0. Since one evaluation can swing (a peer
 between 45 and 2,600 over its last 300 s), each pair also gives the ratio of the two runs' means over their last
-five evaluations (``--last``), which the verdict does not use. The processor comes from the runs' metadata.
+five evaluations (``--last``), which the verdict does not use. Each pair names its processor (from the runs'
+metadata: model, vector instructions, bf16 units or not).
 
     python benchmarks/pairs_table.py [--at SECONDS] [--target RATIO] [--last N]
 """
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+from common import processor
 from defaults_table import rows_within
 
 RESULTS = Path(__file__).parent / "results"
@@ -45,10 +46,10 @@ def main() -> None:
     args = parser.parse_args()
     print(
         f"| task | peer | seed | FastTD3 at {args.at:.0f} s | transitions | updates | peer | transitions | updates "
-        f"| ratio | >= {args.target:g}x | ratio of the last {args.last} evaluations' means |"
+        f"| ratio | >= {args.target:g}x | ratio of the last {args.last} evaluations' means | processor |"
     )
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|")
-    met, compared, processors = 0, 0, set()
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|")
+    met, compared, processors = 0, 0, {}
     for task in TASKS:
         for peer, peer_name in PEERS.items():
             for path in sorted((args.results / task).glob(f"fasttd3-vs-{peer}_seed*.csv")):
@@ -56,13 +57,14 @@ def main() -> None:
                 our_rows = rows_within(path, args.at)
                 their_rows = rows_within(args.results / task / f"{peer}-vs-fasttd3_seed{seed}.csv", args.at)
                 if our_rows is None or their_rows is None:
-                    print(f"| {task} | {peer_name} | {seed} | not run to {args.at:.0f} s | | | | | | | | |")
+                    print(f"| {task} | {peer_name} | {seed} | not run to {args.at:.0f} s | | | | | | | | | |")
                     continue
                 ours, theirs = our_rows[-1], their_rows[-1]
                 late_ratio = pair_ratio(
                     last_evaluations_mean(our_rows, args.last), last_evaluations_mean(their_rows, args.last)
                 )
-                processors.add(json.loads(path.with_suffix(".json").read_text())["machine"]["cpu"])
+                run_processor = processor(path.with_suffix(".json"))
+                processors[run_processor] = None
                 ratio = pair_ratio(ours["eval_return_mean"], theirs["eval_return_mean"])
                 meets = ours["eval_return_mean"] > 0 if ratio is None else ratio >= args.target
                 compared += 1
@@ -71,9 +73,10 @@ def main() -> None:
                     f"| {task} | {peer_name} | {seed} | {ours['eval_return_mean']:.0f} | {ours['transitions']:.0f} "
                     f"| {ours['gradient_steps']:.0f} | {theirs['eval_return_mean']:.0f} | {theirs['transitions']:.0f} "
                     f"| {theirs['gradient_steps']:.0f} | {'n/a' if ratio is None else f'{ratio:.2f}'} "
-                    f"| {'yes' if meets else 'no'} | {'n/a' if late_ratio is None else f'{late_ratio:.2f}'} |"
+                    f"| {'yes' if meets else 'no'} | {'n/a' if late_ratio is None else f'{late_ratio:.2f}'} "
+                    f"| {run_processor} |"
                 )
-    print(f"\nFastTD3 reaches {args.target:g}x its peer in {met} of {compared} pairs; processor: {', '.join(processors)}")
+    print(f"\nFastTD3 reaches {args.target:g}x its peer in {met} of {compared} pairs; processors: {'; '.join(processors)}")
 
 
 if __name__ == "__main__":

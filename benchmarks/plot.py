@@ -40,7 +40,6 @@ selection a name of their own (``<task>_<name>_profile.png``), and ``--markdown 
 import argparse
 import contextlib
 import csv
-import json
 import sys
 from collections import defaultdict
 from collections.abc import Iterator
@@ -54,7 +53,7 @@ import numpy as np
 from rliable import library, metrics, plot_utils
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import format_return
+from common import format_return, processor
 
 THRESHOLDS = {
     "HalfCheetah-v5": [3000, 5000, 8000],
@@ -107,25 +106,6 @@ LAST_EVALUATIONS = 5  # the worst seed's mean over its last evaluations: whether
 CAP = np.finfo(np.float64).max
 
 Run = dict[str, np.ndarray]
-
-#: The processors of the runs recorded before the metadata said whether a processor has bf16 units
-#: (benchmarks/README.md, "Machines")
-KNOWN_PROCESSORS = {
-    "Intel(R) Xeon(R) Processor": "Intel Xeon, AMX (bf16 units)",
-    "Intel(R) Xeon(R) Processor @ 2.00GHz": "Intel Xeon, AVX-512 (no bf16 units)",
-    "AMD EPYC": "AMD EPYC, AVX2 (no bf16 units)",
-}
-
-
-def processor(metadata_path: Path) -> str:
-    """:return: The processor a run's metadata (``learning.py``'s JSON) names, and whether it has bf16 units."""
-    if not metadata_path.exists():
-        return "unknown"
-    machine = json.loads(metadata_path.read_text()).get("machine", {})
-    cpu = machine.get("cpu", "unknown")
-    if "bf16_units" in machine:
-        return f"{cpu} ({'bf16 units' if machine['bf16_units'] else 'no bf16 units'})"
-    return KNOWN_PROCESSORS.get(cpu, cpu)
 
 
 def read_runs(task_folder: Path, seeds: list[int] | None = None) -> dict[str, list[Run]]:

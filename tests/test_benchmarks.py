@@ -420,6 +420,8 @@ def test_pairs_table_compares_each_pair_within_itself(tmp_path, monkeypatch, cap
     # Walker2d, SAC seed 0: the peer below 0 has no ratio; FastTD3 above 0 meets the target
     write("Walker2d-v5", "fasttd3-vs-sac", 0, [(1200.0, 300.0)])
     write("Walker2d-v5", "sac-vs-fasttd3", 0, [(1200.0, -5.0)])
+    machine = {"cpu": "AMD EPYC", "bf16_units": True, "cpu_capability": "AVX512"}
+    (tmp_path / "Walker2d-v5" / "fasttd3-vs-sac_seed0.json").write_text(json.dumps({"machine": machine}))
     # HalfCheetah, TD3 seed 0: the peer stopped at 900 s, so the pair is not compared
     write("HalfCheetah-v5", "fasttd3-vs-td3", 0, [(1200.0, 5000.0)])
     write("HalfCheetah-v5", "td3-vs-fasttd3", 0, [(900.0, 1000.0)])
@@ -430,7 +432,9 @@ def test_pairs_table_compares_each_pair_within_itself(tmp_path, monkeypatch, cap
     assert "| Hopper-v5 | SB3 TD3 | 1 | 2000 | 120000 | 12000 | 1600 | 120000 | 12000 | 1.25 | no | 0.75 |" in printed
     assert "| Walker2d-v5 | SB3 SAC | 0 | 300 |" in printed and "| -5 | 120000 | 12000 | n/a | yes | n/a |" in printed
     assert "| HalfCheetah-v5 | SB3 TD3 | 0 | not run to 1200 s |" in printed
-    assert "reaches 1.5x its peer in 2 of 3 pairs; processor: Test CPU" in printed
+    # Each pair names its processor: model, vector instructions where recorded, bf16 units or not
+    assert "| 1.25 | no | 0.75 | Test CPU |" in printed and "| n/a | yes | n/a | AMD EPYC, AVX512 (bf16 units) |" in printed
+    assert "reaches 1.5x its peer in 2 of 3 pairs; processors: Test CPU; AMD EPYC, AVX512 (bf16 units)" in printed
 
 
 def test_soak_summary_against_hand_worked_figures():
@@ -488,7 +492,7 @@ def test_defaults_table_compares_the_pairs_at_the_budget_and_counts_ties_as_not_
     assert "| Hopper-v5 | 900 |" in printed and "0.50 | loses | 1200 | 75.0% |" in printed
     assert "| Reacher-v5 | -4.51 | 60000 | 6000 | -5.20 | 60000 | 6000 | n/a | beats | |" in printed
     assert "| Walker2d-v5 | not run |" in printed
-    assert "beats SB3 TD3 on 2 of 4 tasks run; processor: Test CPU" in printed
+    assert "beats SB3 TD3 on 2 of 4 tasks run; processors: Test CPU" in printed
     assert "80% of its shipped entry's return on 1 of the 2 tasks whose entry has run" in printed
 
     # Another seed's pairs, and only theirs
