@@ -262,16 +262,17 @@ def test_checkpoint_callback_files_resume_training(tmp_path):
 
 
 class PoisonWeights(BaseCallback):
-    """Puts a NaN into the first critic's first weight at transition ``at``."""
+    """Puts a NaN into the first weight of the first critic's layer ``layer`` at transition ``at``."""
 
-    def __init__(self, at: int):
+    def __init__(self, at: int, layer: int):
         super().__init__()
         self.at = at
+        self.layer = layer
 
     def _on_step(self) -> bool:
         if self.model.num_timesteps == self.at:
             with th.no_grad():
-                self.model.critic.q_networks[0][0].weight[0, 0] = float("nan")
+                self.model.critic.q_networks[0][self.layer].weight[0, 0] = float("nan")
         return True
 
 
@@ -280,10 +281,26 @@ def test_a_non_finite_loss_stops_training_naming_it(tmp_path, algorithm):
     model = small_model(algorithm=algorithm, learning_starts=20)
     model.learn(40)
     model.save(tmp_path / "before.zip")
+    output_layer = len(model.critic.q_networks[0]) - 1
     with pytest.raises(TrainingDivergedError) as caught:
-        model.learn(200, callback=PoisonWeights(60), reset_num_timesteps=False)
+        # In the output layer, whose NaN reaches the loss on every kernel (no ReLU after it)
+        model.learn(200, callback=PoisonWeights(60, output_layer), reset_num_timesteps=False)
     message = str(caught.value)
     assert "the critic loss became NaN or infinite at update" in message
+    assert "non-finite parameters: critic.q_networks.0." in message  # the NaN loss's step spread it over the critic
+    assert f"last checkpoint saved: {tmp_path / 'before.zip'}" in message
+
+
+@pytest.mark.parametrize("algorithm", [FastTD3, FastSAC])
+def test_a_non_finite_hidden_weight_stops_training_naming_it(tmp_path, algorithm):
+    # A NaN before a ReLU: the layers pass it on to the loss, a fused oneDNN Linear+ReLU (bf16's default on CPU) turns
+    # it into 0 and trains on, so the check of the parameters is what stops training there
+    model = small_model(algorithm=algorithm, learning_starts=20)
+    model.learn(40)
+    model.save(tmp_path / "before.zip")
+    with pytest.raises(TrainingDivergedError) as caught:
+        model.learn(200, callback=PoisonWeights(60, 0), reset_num_timesteps=False)
+    message = str(caught.value)
     assert "non-finite parameters: critic.q_networks.0.0.weight" in message
     assert f"last checkpoint saved: {tmp_path / 'before.zip'}" in message
 
