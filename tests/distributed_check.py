@@ -99,7 +99,9 @@ def train(algorithm, folder: Path, start_from: str | None) -> None:
 
 def gradient(algorithm, folder: Path) -> None:
     """The ranks' averaged critic gradient against the gradient of the loss on their batches concatenated."""
-    model = algorithm("MlpPolicy", make_env(), target_policy_noise=0.0, **DISTRIBUTED)
+    # fp32: the two sides agree to float32 rounding, where bf16 autocast (amp="auto" on a CPU with bf16 units) rounds
+    # each rank's batch and the concatenated one apart by about 2^-8
+    model = algorithm("MlpPolicy", make_env(), target_policy_noise=0.0, amp=False, **DISTRIBUTED)
     model.learn(80)
     data = model.replay_buffer.sample(model.batch_size)
     data = data._replace(weights=th.ones_like(data.weights))
