@@ -89,7 +89,7 @@ def main() -> None:
         f"| ratio | verdict | shipped entry | {runs} / entry | processor |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---|")
-    beaten, compared, processors = 0, 0, {}
+    beaten, compared, processors = 0, 0, []
     entries_reached, entries_compared = 0, 0
     for task in TASKS:
         ours, ours_path = first_run(RESULTS / task, args.ours, seed, args.at)
@@ -100,7 +100,7 @@ def main() -> None:
         lane = ours_path.name.rsplit("_", 1)[0]
         row_name = task if lane == args.ours[0] else f"{task} ({lane})"
         run_processor = processor(ours_path.with_suffix(".json"))
-        processors[run_processor] = None
+        processors.append(run_processor)
         compared += 1
         outcome = verdict(task, ours["eval_return_mean"], theirs["eval_return_mean"])
         beaten += outcome == "beats"
@@ -118,7 +118,8 @@ def main() -> None:
             f"| {format_ratio(ours['eval_return_mean'], theirs['eval_return_mean'])} | {outcome} {entry_cells} "
             f"{run_processor} |"
         )
-    print(f"\nFastTD3 ({runs}) beats SB3 TD3 on {beaten} of {compared} tasks run; processors: {'; '.join(processors)}")
+    processors_met = "; ".join(dict.fromkeys(processors))  # each once, in the order met
+    print(f"\nFastTD3 ({runs}) beats SB3 TD3 on {beaten} of {compared} tasks run; processors: {processors_met}")
     if entries_compared:
         print(
             f"It reaches {100 * ENTRY_SHARE_TARGET:.0f}% of its shipped entry's return on {entries_reached} of the "

@@ -49,7 +49,7 @@ def main() -> None:
         f"| ratio | >= {args.target:g}x | ratio of the last {args.last} evaluations' means | processor |"
     )
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|")
-    met, compared, processors = 0, 0, {}
+    met, compared, processors = 0, 0, []
     for task in TASKS:
         for peer, peer_name in PEERS.items():
             for path in sorted((args.results / task).glob(f"fasttd3-vs-{peer}_seed*.csv")):
@@ -64,7 +64,7 @@ def main() -> None:
                     last_evaluations_mean(our_rows, args.last), last_evaluations_mean(their_rows, args.last)
                 )
                 run_processor = processor(path.with_suffix(".json"))
-                processors[run_processor] = None
+                processors.append(run_processor)
                 ratio = pair_ratio(ours["eval_return_mean"], theirs["eval_return_mean"])
                 meets = ours["eval_return_mean"] > 0 if ratio is None else ratio >= args.target
                 compared += 1
@@ -76,7 +76,8 @@ def main() -> None:
                     f"| {'yes' if meets else 'no'} | {'n/a' if late_ratio is None else f'{late_ratio:.2f}'} "
                     f"| {run_processor} |"
                 )
-    print(f"\nFastTD3 reaches {args.target:g}x its peer in {met} of {compared} pairs; processors: {'; '.join(processors)}")
+    processors_met = "; ".join(dict.fromkeys(processors))  # each once, in the order met
+    print(f"\nFastTD3 reaches {args.target:g}x its peer in {met} of {compared} pairs; processors: {processors_met}")
 
 
 if __name__ == "__main__":

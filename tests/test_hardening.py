@@ -276,16 +276,21 @@ class PoisonWeights(BaseCallback):
         return True
 
 
-@pytest.mark.parametrize("algorithm", [FastTD3, FastSAC])
-def test_a_non_finite_loss_stops_training_naming_it(tmp_path, algorithm):
+def divergence_message(tmp_path, algorithm, layer: int) -> str:
+    """:return: The message that stops training after a NaN is put into the first critic's layer ``layer`` (-1: the
+    output layer), a checkpoint having been saved before."""
     model = small_model(algorithm=algorithm, learning_starts=20)
     model.learn(40)
     model.save(tmp_path / "before.zip")
-    output_layer = len(model.critic.q_networks[0]) - 1
     with pytest.raises(TrainingDivergedError) as caught:
-        # In the output layer, whose NaN reaches the loss on every kernel (no ReLU after it)
-        model.learn(200, callback=PoisonWeights(60, output_layer), reset_num_timesteps=False)
-    message = str(caught.value)
+        model.learn(200, callback=PoisonWeights(60, layer), reset_num_timesteps=False)
+    return str(caught.value)
+
+
+@pytest.mark.parametrize("algorithm", [FastTD3, FastSAC])
+def test_a_non_finite_loss_stops_training_naming_it(tmp_path, algorithm):
+    # In the output layer, whose NaN reaches the loss on every kernel (no ReLU after it)
+    message = divergence_message(tmp_path, algorithm, layer=-1)
     assert "the critic loss became NaN or infinite at update" in message
     assert "non-finite parameters: critic.q_networks.0." in message  # the NaN loss's step spread it over the critic
     assert f"last checkpoint saved: {tmp_path / 'before.zip'}" in message
@@ -295,12 +300,7 @@ def test_a_non_finite_loss_stops_training_naming_it(tmp_path, algorithm):
 def test_a_non_finite_hidden_weight_stops_training_naming_it(tmp_path, algorithm):
     # A NaN before a ReLU: the layers pass it on to the loss, a fused oneDNN Linear+ReLU (bf16's default on CPU) turns
     # it into 0 and trains on, so the check of the parameters is what stops training there
-    model = small_model(algorithm=algorithm, learning_starts=20)
-    model.learn(40)
-    model.save(tmp_path / "before.zip")
-    with pytest.raises(TrainingDivergedError) as caught:
-        model.learn(200, callback=PoisonWeights(60, 0), reset_num_timesteps=False)
-    message = str(caught.value)
+    message = divergence_message(tmp_path, algorithm, layer=0)
     assert "non-finite parameters: critic.q_networks.0.0.weight" in message
     assert f"last checkpoint saved: {tmp_path / 'before.zip'}" in message
 
