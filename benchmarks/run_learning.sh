@@ -257,15 +257,15 @@ per_unit_of_work() {
 # Screening a change to the shipped entry (issue 32's rule: kept only if it raises the worst seeds without lowering the
 # median): the entry (as the work lane's fasttd3-work_seed<N>, reused there) beside the entry with key=value... (as
 # fasttd3-screen-<label>_seed<N>), two runs side by side, each pinned to its own core, evaluations every 10k
-# transitions to 200k, with the train/ diagnostics in results/<task>/diagnostics/. Seeds: $SEEDS, or 0 1; an entry
-# run that has finished is not run again.
-#   [SEEDS="0 1"] bash benchmarks/run_learning.sh screen LABEL TASK key=value...
+# transitions to $TRANSITIONS (200k unless set; HalfCheetah's target is at 150k), with the train/ diagnostics in
+# results/<task>/diagnostics/. Seeds: $SEEDS, or 0 1; an entry run that has finished is not run again.
+#   [SEEDS="0 1"] [TRANSITIONS=150000] bash benchmarks/run_learning.sh screen LABEL TASK key=value...
 screen_candidate() {
-    local label=$1 task=$2 seeds=(${SEEDS:-0 1}) settings=("${@:3}") runs=()
+    local label=$1 task=$2 seeds=(${SEEDS:-0 1}) transitions=${TRANSITIONS:-200000} settings=("${@:3}") runs=() at=()
     one() {  # core label seed: the entry (work) or the candidate, with its train/ diagnostics
         local settings_of_run=()
         [ "$2" = work ] || settings_of_run=("${settings[@]}")
-        to_transitions "$1" "$task" "$3" 200000 "$2" --log-dir "benchmarks/results/$task/diagnostics/$2_seed$3" \
+        to_transitions "$1" "$task" "$3" "$transitions" "$2" --log-dir "benchmarks/results/$task/diagnostics/$2_seed$3" \
             ${settings_of_run[0]:+--set "${settings_of_run[@]}"}
     }
     for seed in "${seeds[@]}"; do
@@ -273,8 +273,9 @@ screen_candidate() {
         runs+=("screen-$label $seed")
     done
     side_by_side one "${runs[@]}"
+    for point in 100000 150000 200000; do ((point <= transitions)) && at+=($point); done
     python benchmarks/plot.py --tasks "$task" --lanes fasttd3-work "fasttd3-screen-$label" --name "screen-$label" \
-        --at-transitions 100000 150000 200000
+        --at-transitions "${at[@]}"
 }
 
 case "${1:-all}" in
