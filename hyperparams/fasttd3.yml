@@ -13,9 +13,9 @@ Pendulum-v1:
   v_max: 0.0
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], qf=[256, 256]))"
 
-# The MuJoCo v5 setting: 32 envs, 8 gradient steps of 512 per vector step, one update per 4 transitions; the tasks not
-# screened with it yet keep 4 steps of 1024, the same samples in half the updates (benchmarks/README.md, "Learning on
-# MuJoCo" and "Hopper and Walker2d past the plateau")
+# The MuJoCo v5 setting: 32 envs, 8 gradient steps of 512 per vector step, one update per 4 transitions; Ant, not
+# screened with it yet, keeps 4 steps of 1024, the same samples in half the updates (benchmarks/README.md, "Learning on
+# MuJoCo", "Hopper and Walker2d past the plateau" and "Per unit of work")
 Hopper-v5: &mujoco-cpu
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
@@ -26,11 +26,10 @@ Hopper-v5: &mujoco-cpu
   v_max: 500.0
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))"
 
-# 10000 random transitions first: fewer seeds flip onto their backs (benchmarks/README.md, "Learning across seeds")
+# 10000 random transitions first: fewer seeds flip onto their backs (benchmarks/README.md, "Learning across seeds");
+# 8 steps of 512 raised all 8 seeds at 150k transitions over 4 of 1024 (benchmarks/README.md, "Per unit of work")
 HalfCheetah-v5:
   <<: *mujoco-cpu
-  gradient_steps: 4
-  batch_size: 1024
   learning_starts: 10000
   v_min: -250.0
   v_max: 1250.0
@@ -73,8 +72,6 @@ HumanoidStandup-v5:
 # EnvPool backend (pip install 'sb3-fasttd3[envpool]', --env envpool/<task>): the gymnasium entries' settings
 envpool/HalfCheetah-v5:
   <<: *mujoco-cpu
-  gradient_steps: 4
-  batch_size: 1024
   learning_starts: 10000
   v_min: -250.0
   v_max: 1250.0
