@@ -16,7 +16,7 @@ The constructor's own defaults are the paper's GPU settings (batch 32768, wide n
 
 #: The number of envs the CPU settings were measured with
 CPU_N_ENVS = 32
-#: FastTD3 arguments for a CPU: 8 gradient steps of 512 samples per vector step (as the MuJoCo entries but Ant's:
+#: FastTD3 arguments for a CPU: 8 gradient steps of 512 samples per vector step (as Hopper's, Walker2d's and HalfCheetah's:
 #: the samples per transition of 4 of 1024 in twice the updates), 256-wide networks, and 10,000 transitions of random
 #: actions first (after the default's 320, some HalfCheetah seeds flip onto their back). FastSAC takes them too; its
 #: own entries, measured with 4 of 1024, keep that.
