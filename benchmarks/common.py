@@ -6,6 +6,7 @@ import json
 import os
 import platform
 import subprocess
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -109,6 +110,18 @@ def write_csv(path: Path, columns: list[str], rows: list[dict[str, Any]]) -> Non
         writer = csv.DictWriter(file, columns)
         writer.writeheader()
         writer.writerows(rows)
+
+
+def mean_of_last(returns: Sequence[float], count: int) -> float:
+    """:return: The mean of the last ``count`` of ``returns`` (all of them when there are fewer): low for a run that
+    falls back, where its last return alone can swing."""
+    last = list(returns)[-count:]
+    return sum(last) / len(last)
+
+
+def each_once(names: Iterable[str]) -> str:
+    """:return: ``names`` joined by ``"; "``, each once, in the order met (e.g. the processors of a table's runs)."""
+    return "; ".join(dict.fromkeys(names))
 
 
 def format_return(value: float) -> str:

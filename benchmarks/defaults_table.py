@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import format_return, processor
+from common import each_once, format_return, processor
 
 RESULTS = Path(__file__).parent / "results"
 TASKS = [
@@ -118,8 +118,7 @@ def main() -> None:
             f"| {format_ratio(ours['eval_return_mean'], theirs['eval_return_mean'])} | {outcome} {entry_cells} "
             f"{run_processor} |"
         )
-    processors_met = "; ".join(dict.fromkeys(processors))  # each once, in the order met
-    print(f"\nFastTD3 ({runs}) beats SB3 TD3 on {beaten} of {compared} tasks run; processors: {processors_met}")
+    print(f"\nFastTD3 ({runs}) beats SB3 TD3 on {beaten} of {compared} tasks run; processors: {each_once(processors)}")
     if entries_compared:
         print(
             f"It reaches {100 * ENTRY_SHARE_TARGET:.0f}% of its shipped entry's return on {entries_reached} of the "

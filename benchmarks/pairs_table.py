@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import processor
+from common import each_once, mean_of_last, processor
 from defaults_table import rows_within
 
 RESULTS = Path(__file__).parent / "results"
@@ -29,12 +29,6 @@ PEERS = {"td3": "SB3 TD3", "sac": "SB3 SAC"}
 def pair_ratio(ours: float, theirs: float) -> float | None:
     """:return: FastTD3's return over the peer's, or None where the peer's is not above 0."""
     return ours / theirs if theirs > 0 else None
-
-
-def last_evaluations_mean(rows: list[dict[str, float]], count: int) -> float:
-    """:return: The mean return of the last ``count`` evaluations of ``rows`` (all of them when there are fewer)."""
-    returns = [row["eval_return_mean"] for row in rows[-count:]]
-    return sum(returns) / len(returns)
 
 
 def main() -> None:
@@ -61,7 +55,8 @@ def main() -> None:
                     continue
                 ours, theirs = our_rows[-1], their_rows[-1]
                 late_ratio = pair_ratio(
-                    last_evaluations_mean(our_rows, args.last), last_evaluations_mean(their_rows, args.last)
+                    mean_of_last([row["eval_return_mean"] for row in our_rows], args.last),
+                    mean_of_last([row["eval_return_mean"] for row in their_rows], args.last),
                 )
                 run_processor = processor(path.with_suffix(".json"))
                 processors.append(run_processor)
@@ -76,8 +71,7 @@ def main() -> None:
                     f"| {'yes' if meets else 'no'} | {'n/a' if late_ratio is None else f'{late_ratio:.2f}'} "
                     f"| {run_processor} |"
                 )
-    processors_met = "; ".join(dict.fromkeys(processors))  # each once, in the order met
-    print(f"\nFastTD3 reaches {args.target:g}x its peer in {met} of {compared} pairs; processors: {processors_met}")
+    print(f"\nFastTD3 reaches {args.target:g}x its peer in {met} of {compared} pairs; processors: {each_once(processors)}")
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ import numpy as np
 from rliable import library, metrics, plot_utils
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import format_return, processor
+from common import each_once, format_return, mean_of_last, processor
 
 THRESHOLDS = {
     "HalfCheetah-v5": [3000, 5000, 8000],
@@ -167,7 +167,7 @@ def return_at(run: Run, point: float, x: str = "wall_clock_s") -> float:
 
 def last_evaluations_mean(run: Run, point: float, x: str = "wall_clock_s", count: int = LAST_EVALUATIONS) -> float:
     """The mean return of the last ``count`` evaluations at or before ``point``: low for a seed that falls back."""
-    return float(returns_by(run, point, x)[-count:].mean())
+    return mean_of_last(returns_by(run, point, x).tolist(), count)
 
 
 def returns_at(seeds: list[Run], point: float, x: str = "wall_clock_s") -> np.ndarray:
@@ -328,7 +328,7 @@ def seeds_cell(seeds: list[Run]) -> str:
 
 def processors_cell(seeds: list[Run]) -> str:
     """The processors the seeds ran on (each once, in seed order)."""
-    return "; ".join(dict.fromkeys(str(run.get("processor", "unknown")) for run in seeds))
+    return each_once(str(run.get("processor", "unknown")) for run in seeds)
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
