@@ -9,6 +9,13 @@ multiple: tables per unit of work that do not depend on the processor), and writ
 ``wall_clock_s, transitions, gradient_steps, eval_return_mean, eval_return_std`` with a JSON
 file of metadata (command, hyperparameters, machine, threads, commit) next to it.
 
+``--eval-averaged-actor RATE...`` (FastTD3, FastSAC) also keeps, for each rate, a Polyak average of the actor's
+weights, ``average <- average + rate * (actor - average)`` after every vector step, and evaluates it right after
+the actor at every evaluation, on the same eval envs (the training run is the same: evaluation draws no training
+randomness), into ``<lane>-avg<rate digits>_seed<N>.csv`` beside ``--out`` (rate 0.01: ``-avg001``). It asks
+whether a slower-moving copy of the deterministic policy keeps what the actor's snapshots lose between
+evaluations (Walker2d's falls: benchmarks/README.md, "Hopper and Walker2d past the plateau").
+
 Example::
 
     python benchmarks/learning.py --algo fasttd3 --env HalfCheetah-v5 --seed 0 --budget-seconds 1800
@@ -60,8 +67,11 @@ class WallClockEvaluation(BaseCallback):
         csv_path: Path,
         dump_logs: bool = False,
         every_transitions: int | None = None,
+        averaged_actor_rates: tuple[float, ...] = (),
     ):
         super().__init__()
+        self.averaged_actor_rates = averaged_actor_rates
+        self.averaged_actors: list[AveragedActor] = []
         self.eval_env, self.budget, self.every, self.n_episodes = eval_env, budget, every, n_episodes
         self.every_transitions = every_transitions
         self.csv_path = csv_path
@@ -72,19 +82,28 @@ class WallClockEvaluation(BaseCallback):
     def training_seconds(self) -> float:
         return time.perf_counter() - self.start - self.eval_seconds
 
-    def _evaluate(self) -> None:
+    def _evaluate_policy(self) -> dict:
+        """:return: The CSV row of one deterministic evaluation of the model's policy now (off the clock)."""
         started = time.perf_counter()
         mean, std = evaluate_policy(self.model, self.eval_env, n_eval_episodes=self.n_episodes, deterministic=True)
         self.eval_seconds += time.perf_counter() - started
-        row = {
+        return {
             "wall_clock_s": round(self.training_seconds(), 2),
             "transitions": self.model.num_timesteps * launched_ranks(),
             "gradient_steps": self.model._n_updates,
             "eval_return_mean": round(float(mean), 2),
             "eval_return_std": round(float(std), 2),
         }
+
+    def _evaluate(self) -> None:
+        row = self._evaluate_policy()
         self.rows.append(row)
         print(json.dumps(row), flush=True)
+        for averaged in self.averaged_actors:
+            averaged.swap()
+            averaged.rows.append(self._evaluate_policy())
+            averaged.swap()
+            write_csv(averaged.csv_path, COLUMNS, averaged.rows)
         if self.dump_logs:
             # The training statistics (train/...) since the last evaluation, on the same clock
             self.model.logger.record("time/training_seconds", row["wall_clock_s"])
@@ -94,11 +113,17 @@ class WallClockEvaluation(BaseCallback):
     def _on_training_start(self) -> None:
         self.start = time.perf_counter()
         self.next_evaluation = 0.0
+        self.averaged_actors = [
+            AveragedActor(self.model.actor, rate, AveragedActor.csv_path_of(self.csv_path, rate))
+            for rate in self.averaged_actor_rates
+        ]
 
     def _transitions(self) -> int:
         return self.model.num_timesteps * launched_ranks()
 
     def _on_step(self) -> bool:
+        for averaged in self.averaged_actors:
+            averaged.update()
         elapsed = self.training_seconds()
         due = self._transitions() if self.every_transitions else elapsed
         evaluate, go_on = due >= self.next_evaluation, elapsed < self.budget
@@ -120,6 +145,43 @@ class WallClockEvaluation(BaseCallback):
     def _on_training_end(self) -> None:
         if is_main_process():
             self._evaluate()
+
+
+class AveragedActor:
+    """
+    A Polyak average of a FastTD3/FastSAC actor's weights, evaluated in the actor's place: its weights are swapped
+    into the actor for the evaluation and the actor's own put back exactly. The observation normaliser (a buffer
+    of the policy, not a weight) is the current one.
+
+    :param actor: The actor whose weights are averaged
+    :param rate: The average's step towards the actor's weights at every vector step (1 / rate: its horizon in
+        vector steps)
+    :param csv_path: Where its evaluations are written
+    """
+
+    def __init__(self, actor: th.nn.Module, rate: float, csv_path: Path):
+        self.parameters = [p for name, p in actor.named_parameters() if not name.startswith("obs_normalizer.")]
+        self.average = [p.detach().clone() for p in self.parameters]
+        self.rate, self.csv_path = rate, csv_path
+        self.rows: list[dict] = []
+
+    @staticmethod
+    def csv_path_of(out: Path, rate: float) -> Path:
+        """:return: ``out``'s path with ``-avg<rate digits>`` before its ``_seed<N>`` if any (rate 0.01: ``-avg001``)."""
+        lane, seed_mark, seed = out.stem.rpartition("_seed") if "_seed" in out.stem else (out.stem, "", "")
+        return out.with_name(f"{lane}-avg{f'{rate:f}'.rstrip('0').replace('.', '')}{seed_mark}{seed}{out.suffix}")
+
+    @th.no_grad()
+    def update(self) -> None:
+        th._foreach_lerp_(self.average, [p.detach() for p in self.parameters], self.rate)
+
+    @th.no_grad()
+    def swap(self) -> None:
+        """Exchange the actor's weights and the average's (twice: as they were)."""
+        for parameter, average in zip(self.parameters, self.average):
+            own = parameter.detach().clone()
+            parameter.copy_(average)
+            average.copy_(own)
 
 
 class ScaledRewards(VecEnvWrapper):
@@ -174,6 +236,14 @@ def main() -> None:
     )
     parser.add_argument(
         "--reward-scale", type=float, default=None, help="multiply the training rewards by this (evaluated unscaled)"
+    )
+    parser.add_argument(
+        "--eval-averaged-actor",
+        type=float,
+        nargs="*",
+        default=[],
+        metavar="RATE",
+        help="FastTD3/FastSAC: also evaluate a Polyak average of the actor's weights at each RATE per vector step",
     )
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override hyperparameters")
     parser.add_argument(
@@ -240,12 +310,17 @@ def main() -> None:
         out,
         dump_logs=args.log_dir is not None,
         every_transitions=args.eval_every_transitions,
+        averaged_actor_rates=tuple(args.eval_averaged_actor),
     )
     # With --log-dir, logs are written at the evaluations only (SB3's log_interval would take the episode means away)
     model.learn(timesteps, callback=callback, **(dict(log_interval=None) if args.log_dir is not None else {}))
     if is_main_process():
         metadata["final"] = callback.rows[-1]
         out.with_suffix(".json").write_text(json.dumps(metadata, indent=2))
+        for averaged in callback.averaged_actors:
+            evaluated = {"evaluated": f"a Polyak average of the actor's weights, rate {averaged.rate} per vector step"}
+            averaged_metadata = {**metadata, **evaluated, "final": averaged.rows[-1]}
+            averaged.csv_path.with_suffix(".json").write_text(json.dumps(averaged_metadata, indent=2))
         if args.save_model is not None:
             model.save(args.save_model)
 

@@ -348,9 +348,46 @@ def test_learning_benchmark_evaluates_every_n_transitions(tmp_path):
     out = tmp_path / "run.csv"
     command = [sys.executable, str(BENCHMARKS / "learning.py"), "--algo", "fasttd3", "--env", "Pendulum-v1", "--seed", "0"]
     command += ["--timesteps", "1600", "--eval-every-transitions", "500", "--eval-episodes", "1", "--set", "batch_size=64"]
+    command += ["--eval-averaged-actor", "0.01"]
     subprocess.run([*command, "--out", str(out)], check=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
     with out.open() as file:
         assert [int(row["transitions"]) for row in csv.DictReader(file)] == [16, 512, 1008, 1504, 1600]
+    # The averaged actor is evaluated at the same points, into its own lane's files
+    with (tmp_path / "run-avg001.csv").open() as file:
+        assert [int(row["transitions"]) for row in csv.DictReader(file)] == [16, 512, 1008, 1504, 1600]
+    assert "rate 0.01" in json.loads((tmp_path / "run-avg001.json").read_text())["evaluated"]
+
+
+def test_the_averaged_actor_is_a_polyak_average_swapped_in_and_out_exactly():
+    learning = load_benchmark("learning")
+    assert learning.AveragedActor.csv_path_of(Path("r/fasttd3-screen-tau002_seed1.csv"), 0.01) == Path(
+        "r/fasttd3-screen-tau002-avg001_seed1.csv"
+    )
+    assert learning.AveragedActor.csv_path_of(Path("fasttd3_seed0.csv"), 0.05).name == "fasttd3-avg005_seed0.csv"
+    model = FastTD3("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=2, seed=0), seed=0)
+    actor = model.actor
+    averaged = learning.AveragedActor(actor, 0.25, Path("unused.csv"))
+    start = [p.detach().clone() for p in actor.parameters()]
+    assert len(averaged.parameters) == len(start) > 0
+    with th.no_grad():
+        for p in actor.parameters():
+            p.add_(th.randn_like(p))
+    moved = [p.detach().clone() for p in actor.parameters()]
+    averaged.update()
+    expected = [a + 0.25 * (b - a) for a, b in zip(start, moved)]
+    for average, want in zip(averaged.average, expected):
+        th.testing.assert_close(average, want)
+    average = [a.clone() for a in averaged.average]
+    observation = th.randn(5, 3)
+    with th.no_grad():
+        actor_actions = actor(observation)
+        averaged.swap()  # the average acts
+        assert all(th.equal(p, a) for p, a in zip(actor.parameters(), average))
+        assert not th.allclose(actor(observation), actor_actions)
+        averaged.swap()
+    # As they were, bit for bit: the actor's weights and the average's
+    assert all(th.equal(p, m) for p, m in zip(actor.parameters(), moved))
+    assert all(th.equal(a, b) for a, b in zip(averaged.average, average))
 
 
 def test_learning_benchmark_scales_the_training_rewards_only():
