@@ -12,9 +12,9 @@ file of metadata (command, hyperparameters, machine, threads, commit) next to it
 ``--eval-averaged-actor RATE...`` (FastTD3, FastSAC) also keeps, for each rate, a Polyak average of the actor's
 weights, ``average <- average + rate * (actor - average)`` after every vector step, and evaluates it right after
 the actor at every evaluation, on the same eval envs (the training run is the same: evaluation draws no training
-randomness), into ``<lane>-avg<rate digits>_seed<N>.csv`` beside ``--out`` (rate 0.01: ``-avg001``). It asks
-whether a slower-moving copy of the deterministic policy keeps what the actor's snapshots lose between
-evaluations (Walker2d's falls: benchmarks/README.md, "Hopper and Walker2d past the plateau").
+randomness), into ``<lane>-avg<rate digits>_seed<N>.csv`` beside ``--out`` (rate 0.01: ``-avg001``): whether a
+slower-moving copy of the deterministic policy keeps what the actor's snapshots lose between evaluations (on
+Walker2d's falls it does not: benchmarks/README.md, "Hopper and Walker2d past the plateau").
 
 Example::
 
