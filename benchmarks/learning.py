@@ -160,7 +160,7 @@ class AveragedActor:
     """
 
     def __init__(self, actor: th.nn.Module, rate: float, csv_path: Path):
-        self.parameters = [p for name, p in actor.named_parameters() if not name.startswith("obs_normalizer.")]
+        self.parameters = list(actor.parameters())
         self.average = [p.detach().clone() for p in self.parameters]
         self.rate, self.csv_path = rate, csv_path
         self.rows: list[dict] = []
