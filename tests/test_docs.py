@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from sb3_fasttd3 import FastSAC, FastTD3
+from sb3_fasttd3.common.utils import LEARNING_RATE_KWARGS
 
 ERRORS = Path(__file__).resolve().parent.parent / "docs" / "errors.md"
 ROW = re.compile(r"^\| (FastTD3|FastSAC) \| `(.+)` \| (.+) \|$")
@@ -48,7 +49,7 @@ def checked_arguments(algorithm) -> set[str]:
     checked = set()
     for name in inspect.signature(algorithm.__init__).parameters:
         checked |= {names(problem) for value in PROBES for problem in refusals(algorithm, **{name: value})} & {name}
-    keys = {"learning_rate_end"}  # the policy_kwargs keys the policies take (and the schedule's)
+    keys = set(LEARNING_RATE_KWARGS)  # the policy_kwargs keys the policies take (and the learning rates')
     for policy in algorithm.policy_aliases.values():
         for cls in policy.__mro__:
             if "__init__" in vars(cls):

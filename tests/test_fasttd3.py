@@ -313,6 +313,35 @@ def test_cosine_learning_rate_schedule(algorithm):
         small_model(algorithm=algorithm, learning_rate=lambda _: 1e-3, policy_kwargs=dict(learning_rate_end=1e-5))
 
 
+@both_algorithms
+def test_actor_learning_rate(tmp_path, algorithm):
+    # The actor's own rate, the critics' (and a temperature's) staying learning_rate, through save and load
+    model = small_model(algorithm=algorithm, learning_starts=0, policy_kwargs=dict(net_arch=[16], actor_learning_rate=1e-4))
+    model.learn(40)
+    optimizers = dict(
+        actor=model.actor.optimizer, critic=model.critic.optimizer, ent_coef=getattr(model, "ent_coef_optimizer", None)
+    )
+    rates = {name: [group["lr"] for group in optimizer.param_groups] for name, optimizer in optimizers.items() if optimizer}
+    assert rates.pop("actor") == [1e-4] and all(rate == [3e-4] for rate in rates.values()), rates
+    model.save(tmp_path / "model")
+    loaded = type(model).load(tmp_path / "model", env=model.get_env())
+    loaded.learn(40, reset_num_timesteps=False)
+    assert [group["lr"] for group in loaded.actor.optimizer.param_groups] == [1e-4]
+    # With a schedule it keeps its proportion to the critics' rate (a third here), down to the end
+    scheduled = dict(net_arch=[16], actor_learning_rate=1e-4, learning_rate_end=3e-5)
+    model = small_model(
+        algorithm=algorithm, env=counter_env(n_envs=2, max_steps=5), learning_starts=0, policy_kwargs=scheduled
+    )
+    logger = RecordingLogger()
+    model.set_logger(logger)
+    model.learn(200, log_interval=1)
+    actor_rate, critic_rate = model.actor.optimizer.param_groups[0]["lr"], model.critic.optimizer.param_groups[0]["lr"]
+    assert critic_rate == pytest.approx(3e-5, rel=0.01) and actor_rate == pytest.approx(critic_rate / 3)
+    logged = zip(logger.values("train/actor_learning_rate"), logger.values("train/learning_rate"), strict=True)
+    assert all(actor == pytest.approx(critic / 3) for actor, critic in logged)
+    assert len(logger.values("train/actor_learning_rate")) > 10
+
+
 def twin_margin_changes(model, steps: int = 10) -> list[float]:
     """
     Makes the target of twin 0 put its mass on the support's lowest atom and that of twin 1 on its highest, trains

@@ -396,6 +396,7 @@ class NoFeatures(nn.Module):
         (dict(policy_kwargs=dict(features_extractor_class=NoFeatures)), r"features_extractor_class'\] must be a subclass"),
         (dict(policy_kwargs=dict(n_critics=0)), r"policy_kwargs\['n_critics'\] must be an integer >= 1"),
         (dict(policy_kwargs=dict(learning_rate_end=-1e-4)), r"learning_rate_end'\] must be a number >= 0"),
+        (dict(policy_kwargs=dict(actor_learning_rate=0)), r"actor_learning_rate'\] must be a number > 0"),
         (dict(policy_kwargs=dict(fuse_linear_relu="auto")), r"fuse_linear_relu'\] must be one of True, False, None"),
         (dict(policy_kwargs=dict(actor_keys="state")), r"actor_keys'\] must be a list of observation keys"),
         (

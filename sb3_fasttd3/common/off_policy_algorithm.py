@@ -12,7 +12,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
-from stable_baselines3.common.utils import get_parameters_by_name
+from stable_baselines3.common.utils import get_parameters_by_name, update_learning_rate
 
 from sb3_fasttd3.common.acceleration import CompiledFunction, resolve_amp, resolve_compile_mode
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, DeviceReplaySamples, check_batch_size, check_buffer_size
@@ -26,7 +26,7 @@ from sb3_fasttd3.common.policies import FastPolicy
 from sb3_fasttd3.common.rollout import DeviceRollouts
 from sb3_fasttd3.common.simba import hyper_weights, project_to_sphere
 from sb3_fasttd3.common.type_aliases import TensorObs
-from sb3_fasttd3.common.utils import interrupts_deferred, learning_rate_schedule
+from sb3_fasttd3.common.utils import LEARNING_RATE_KWARGS, interrupts_deferred, learning_rate_schedule
 from sb3_fasttd3.common.validation import check_spaces
 
 SelfFastOffPolicyAlgorithm = TypeVar("SelfFastOffPolicyAlgorithm", bound="FastOffPolicyAlgorithm")
@@ -172,7 +172,7 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
         self.lr_schedule = learning_rate_schedule(self.learning_rate, self.policy_kwargs.get("learning_rate_end"))
         self.set_random_seed(self.seed)
         # The buffer is allocated by learn(): loading a model to evaluate it must not reserve its memory
-        policy_kwargs = {key: value for key, value in self.policy_kwargs.items() if key != "learning_rate_end"}
+        policy_kwargs = {key: value for key, value in self.policy_kwargs.items() if key not in LEARNING_RATE_KWARGS}
         self.policy = self.policy_class(
             self.observation_space,
             self.action_space,
@@ -338,6 +338,14 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
         q_values = self.critic.q_values(obs, actions)  # [n_critics, batch], fp32
         return q_values.min(dim=0).values if self.use_cdq else q_values.mean(dim=0)
 
+    def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
+        """SB3's, then the actor's own rate where ``policy_kwargs`` sets one (following the schedule in proportion)."""
+        super()._update_learning_rate(optimizers)
+        if (actor_rate := self.policy_kwargs.get("actor_learning_rate")) is not None:
+            actor_rate *= self.lr_schedule(self._current_progress_remaining) / self.lr_schedule(1.0)
+            update_learning_rate(self.actor.optimizer, actor_rate)
+            self.logger.record("train/actor_learning_rate", actor_rate)
+
     def _record_training(self, **values: th.Tensor) -> None:
         """Add a gradient step's losses and statistics (0-d tensors) to the training monitor, checking it when due."""
         if self._monitor.record(self._n_updates, **values):
@@ -371,16 +379,8 @@ class FastOffPolicyAlgorithm(Checkpointing, DeviceRollouts, OffPolicyAlgorithm):
             statistics["reward_scale"] = self.reward_scaler.scale()
         return statistics
 
-    def learn(
-        self: SelfFastOffPolicyAlgorithm,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "run",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfFastOffPolicyAlgorithm:
-        super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+    def learn(self: SelfFastOffPolicyAlgorithm, *args: Any, **kwargs: Any) -> SelfFastOffPolicyAlgorithm:
+        super().learn(*args, **kwargs)  # (each algorithm's learn() gives SB3's signature)
         self._check_health()
         return self
 

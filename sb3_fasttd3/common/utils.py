@@ -38,6 +38,10 @@ class CosineSchedule:
         return f"CosineSchedule({self.initial_value}, {self.final_value})"
 
 
+#: The ``policy_kwargs`` keys the algorithm reads (the learning rates), not passed on to the policy
+LEARNING_RATE_KWARGS = ("learning_rate_end", "actor_learning_rate")
+
+
 def learning_rate_schedule(learning_rate: float | Callable[[float], float], learning_rate_end: float | None) -> Any:
     """
     :return: The SB3 schedule of ``learning_rate``, or a cosine decay from it to ``learning_rate_end`` when given

@@ -16,6 +16,7 @@ from torch import nn
 from sb3_fasttd3.common.acceleration import AMP_CHOICES, COMPILE_MODES
 from sb3_fasttd3.common.buffers import DeviceReplayBuffer, check_timeout_handling
 from sb3_fasttd3.common.simba import NETWORKS
+from sb3_fasttd3.common.utils import LEARNING_RATE_KWARGS
 
 #: Observation spaces (or parts of a Dict space) the policies preprocess, as SB3 does
 SUPPORTED_OBSERVATION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
@@ -218,6 +219,8 @@ def check_policy_kwargs(checker: ArgumentChecker, policy_kwargs: dict[str, Any] 
         checker.number("policy_kwargs['n_critics']", kwargs["n_critics"], 1, integer=True)
     if "learning_rate_end" in kwargs:
         checker.number("policy_kwargs['learning_rate_end']", kwargs["learning_rate_end"], 0.0)
+    if "actor_learning_rate" in kwargs:
+        checker.number("policy_kwargs['actor_learning_rate']", kwargs["actor_learning_rate"], 0.0, low_open=True)
     if "fuse_linear_relu" in kwargs:
         checker.choice("policy_kwargs['fuse_linear_relu']", kwargs["fuse_linear_relu"], (True, False, None))
     for key in ("actor_keys", "critic_only_keys"):
@@ -252,7 +255,7 @@ def check_policy(checker: ArgumentChecker, algorithm: type, policy: Any, policy_
         checker.problems.append(f"policy must be one of {aliases} or a policy class (got {policy!r})")
         return
     if isinstance(policy_kwargs, dict):
-        accepted = {"learning_rate_end"}
+        accepted = set(LEARNING_RATE_KWARGS)
         for cls in policy.__mro__:
             if "__init__" in vars(cls):
                 accepted |= set(inspect.signature(cls.__init__).parameters)

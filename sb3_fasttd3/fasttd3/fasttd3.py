@@ -48,7 +48,9 @@ class FastTD3(FastOffPolicyAlgorithm):
         where ``policy_kwargs`` can name the ``actor_keys`` and ``critic_only_keys``)
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param learning_rate: Learning rate of both optimisers, a float or an SB3 schedule.
-        ``policy_kwargs["learning_rate_end"]`` turns a float into a cosine decay to that value
+        ``policy_kwargs["learning_rate_end"]`` turns a float into a cosine decay to that value, and
+        ``policy_kwargs["actor_learning_rate"]`` sets the actor's own (the critics' staying ``learning_rate``),
+        which follows the schedule in proportion
     :param buffer_size: Replay buffer size in transitions over all envs; ``None``: 10240 per env
     :param learning_starts: Transitions of uniform random actions before learning; ``None``: 10 vector steps
     :param batch_size: Samples per gradient step, drawn evenly from every env (at least ``n_envs``)
@@ -102,7 +104,8 @@ class FastTD3(FastOffPolicyAlgorithm):
         ``buffer_size`` are per rank; see docs/guide/distributed.md
     :param stats_window_size: Window size for the rollout logging (episodes)
     :param policy_kwargs: Additional arguments for the policy (``net_arch``, ``activation_fn``,
-        ``optimizer_class``, ``optimizer_kwargs``...), plus ``learning_rate_end`` (cosine schedule)
+        ``optimizer_class``, ``optimizer_kwargs``...), plus ``learning_rate_end`` (cosine schedule) and
+        ``actor_learning_rate`` (the actor's rate, where it differs from the critics')
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
     :param verbose: Verbosity level: 0 no output, 1 info, 2 debug
     :param seed: Seed for the pseudo random generators
