@@ -34,11 +34,14 @@ HalfCheetah-v5:
   v_min: -250.0
   v_max: 1250.0
 
-# benchmarks/README.md, "Learning on MuJoCo" and "Hopper and Walker2d past the plateau"
+# A longer horizon (the support scaled with 1 / (1 - gamma)) and the actor at a third of the critics' rate: the
+# slowest of 6 seeds past 2000 by 110k transitions, not 180k (benchmarks/README.md, "Hopper and Walker2d past the plateau")
 Walker2d-v5:
   <<: *mujoco-cpu
-  v_min: -100.0
-  v_max: 600.0
+  gamma: 0.995
+  v_min: -200.0
+  v_max: 1200.0
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]), actor_learning_rate=1e-4)"
 
 # benchmarks/README.md, "Learning on MuJoCo"
 Ant-v5:
