@@ -87,6 +87,7 @@ LABELS = {
     "fasttd3-screen-4x1024": "FastTD3, its previous entry (4 steps of 1024)",
     "fasttd3-8x512-gamma099": "FastTD3, Walker2d's previous entry (gamma 0.99, fp32 machine)",
     "fasttd3-entry-bf16": "FastTD3, Walker2d's previous entry (gamma 0.99)",
+    "fasttd3-work-bf16": "FastTD3, its entry (bf16 machine)",
     "fasttd3-vs-td3": "FastTD3, beside SB3 TD3 (same load)",
     "fasttd3-vs-sac": "FastTD3, beside SB3 SAC (same load)",
     "td3-paired": "SB3 TD3, beside FastTD3's defaults",
