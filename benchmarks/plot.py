@@ -88,6 +88,8 @@ LABELS = {
     "fasttd3-8x512-gamma099": "FastTD3, Walker2d's previous entry (gamma 0.99, fp32 machine)",
     "fasttd3-entry-bf16": "FastTD3, Walker2d's previous entry (gamma 0.99)",
     "fasttd3-work-bf16": "FastTD3, its entry (bf16 machine)",
+    "fasttd3-screen-16x256": "FastTD3, 16 steps of 256 (bf16 machine)",
+    "fasttd3-screen-ls10k": "FastTD3, learning_starts=10000 (bf16 machine)",
     "fasttd3-vs-td3": "FastTD3, beside SB3 TD3 (same load)",
     "fasttd3-vs-sac": "FastTD3, beside SB3 SAC (same load)",
     "td3-paired": "SB3 TD3, beside FastTD3's defaults",
